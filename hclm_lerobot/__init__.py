@@ -1,0 +1,8 @@
+"""hclm_lerobot: HCLM cooperative loco-manipulation with two Go2+ARX5 robots, as a LeRobot extension.
+
+Conventions, stated once for the whole package (see ``geometry/__init__.py``):
+quaternions are ``(w, x, y, z)``; a transform ``T_a_b`` is the pose of frame ``b`` expressed in
+frame ``a``; SI units everywhere, angles in radians.
+"""
+
+__version__ = "0.1.0"

@@ -1,0 +1,159 @@
+"""Configuration of the HCLM joint diffusion policy (both robots, one chunk of absolute EE targets).
+
+``HCLMDiffusionConfig`` is LeRobot's ``DiffusionConfig`` with CPU-sized defaults and four HCLM
+fields: the frame the policy lives in (``frame``), whether it looks at the wrist cameras
+(``use_images``), and the gripper binarisation applied by the postprocessor. It is registered as
+policy type ``hclm_diffusion``; LeRobot finds ``HCLMDiffusionPolicy`` in the sibling
+``modeling_hclm_diffusion`` module and ``make_hclm_diffusion_pre_post_processors`` in
+``processor_hclm_diffusion`` by naming convention.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from lerobot.configs import FeatureType, PreTrainedConfig
+from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
+
+from hclm_lerobot.datasets.schema import ACTION, FRAMES, OBS_ENV_STATE, OBS_STATE, STATE_DIM
+from hclm_lerobot.errors import ConfigError
+
+# Default wrist camera size is 128x128 (datasets.schema.DEFAULT_IMAGE_HW); a 112x112 random crop
+# (~88 %) is the usual diffusion-policy augmentation (84 of 96 in the original PushT setup).
+DEFAULT_CROP_SHAPE: tuple[int, int] = (112, 112)
+
+
+@PreTrainedConfig.register_subclass("hclm_diffusion")
+@dataclass
+class HCLMDiffusionConfig(DiffusionConfig):
+    """Joint diffusion policy for the two quadruped manipulators.
+
+    Inputs: ``observation.state`` (16: per robot EE pos [m], quat (w, x, y, z), gripper), the two
+    wrist images (unless ``use_images=False``) and, if the dataset has one,
+    ``observation.environment_state``. Output: ``action`` (16, same layout: absolute EE targets and
+    gripper commands), all in ``frame`` ("BW": canonical, relative to robot 1's base at the episode
+    start; "W": world). Any other dataset feature (the other frame's copies, base poses,
+    ``T_world_ref``) is dropped from ``input_features`` by :meth:`validate_features`.
+
+    The postprocessor returns unit quaternions with ``w >= 0`` and, if ``binarize_gripper``,
+    grippers in {0, 1} (``>= gripper_threshold`` -> 1).
+    """
+
+    # Inputs / output structure. At 20 Hz: 0.1 s of history, 0.8 s predicted, 0.4 s executed.
+    n_obs_steps: int = 2
+    horizon: int = 16
+    n_action_steps: int = 8
+    # Frames at each episode end not used to start a training sample; None: the diffusion-policy
+    # rule horizon - n_action_steps - n_obs_steps + 1 (7 with the defaults), set in __post_init__.
+    drop_n_last_frames: int | None = None
+
+    # Vision backbone: resnet18 from scratch (nothing is downloaded), GroupNorm instead of BatchNorm.
+    vision_backbone: str = "resnet18"
+    crop_shape: tuple[int, int] | None = DEFAULT_CROP_SHAPE
+    pretrained_backbone_weights: str | None = None
+    use_group_norm: bool = True
+    spatial_softmax_num_keypoints: int = 32
+    use_separate_rgb_encoder_per_camera: bool = True
+
+    # A small U-Net (two downsampling stages, so horizon must be a multiple of 4).
+    down_dims: tuple[int, ...] = (64, 128)
+    kernel_size: int = 5
+    n_groups: int = 8
+    diffusion_step_embed_dim: int = 32
+
+    # DDIM: trained on 100 noise levels, sampled in 10 steps.
+    noise_scheduler_type: str = "DDIM"
+    num_train_timesteps: int = 100
+    num_inference_steps: int | None = 10
+
+    # HCLM.
+    frame: str = "BW"
+    use_images: bool = True
+    binarize_gripper: bool = True
+    gripper_threshold: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.frame not in FRAMES:
+            raise ConfigError(f"{self.frame=} must be one of {FRAMES}.")
+        if not 0.0 < self.gripper_threshold < 1.0:
+            raise ConfigError(f"{self.gripper_threshold=} must lie in (0, 1): 0 is open, 1 is closed.")
+        if self.n_obs_steps < 1:
+            raise ConfigError(f"{self.n_obs_steps=} must be >= 1.")
+        if self.n_action_steps < 1:
+            raise ConfigError(f"{self.n_action_steps=} must be >= 1.")
+        if self.n_action_steps > self.horizon:
+            raise ConfigError(f"{self.n_action_steps=} must be <= {self.horizon=}.")
+        if self.n_action_steps > self.horizon - self.n_obs_steps + 1:
+            raise ConfigError(
+                f"{self.n_action_steps=} must be <= {self.horizon=} - {self.n_obs_steps=} + 1: "
+                "the executed actions start at the current observation, the last of the history."
+            )
+        if self.drop_n_last_frames is None:
+            self.drop_n_last_frames = self.horizon - self.n_action_steps - self.n_obs_steps + 1
+        if self.drop_n_last_frames < 0:
+            raise ConfigError(f"{self.drop_n_last_frames=} must be >= 0.")
+        if self.num_train_timesteps < 1:
+            raise ConfigError(f"{self.num_train_timesteps=} must be >= 1.")
+        if self.num_inference_steps is not None and not 1 <= self.num_inference_steps <= self.num_train_timesteps:
+            raise ConfigError(
+                f"{self.num_inference_steps=} must lie in [1, {self.num_train_timesteps=}] (or be None)."
+            )
+        if not self.down_dims:
+            raise ConfigError(f"{self.down_dims=} must name at least one U-Net stage.")
+        bad_groups = [d for d in self.down_dims if d % self.n_groups != 0]
+        if bad_groups:
+            raise ConfigError(f"{self.down_dims=} must all be divisible by {self.n_groups=} (GroupNorm).")
+        if self.diffusion_step_embed_dim < 1:
+            raise ConfigError(f"{self.diffusion_step_embed_dim=} must be >= 1.")
+        if self.use_group_norm and self.pretrained_backbone_weights:
+            raise ConfigError(
+                f"{self.use_group_norm=} replaces BatchNorm, which ruins {self.pretrained_backbone_weights=}; "
+                "set pretrained_backbone_weights=None (no download) or use_group_norm=False."
+            )
+        try:
+            super().__post_init__()
+        except ValueError as e:  # DiffusionConfig's own checks (prediction type, horizon, crop, ...)
+            raise ConfigError(str(e)) from e
+
+    @property
+    def image_features(self):  # -> dict[str, PolicyFeature]
+        """The camera inputs the model encodes: none when ``use_images`` is false."""
+        if not self.use_images:
+            return {}
+        return super().image_features
+
+    def validate_features(self) -> None:
+        """Keep only the features the model consumes, then check them against the 16-float layout.
+
+        ``make_policy`` fills ``input_features`` with every dataset feature; the dual-frame extras
+        would otherwise be normalised and saved as inputs the deployed policy expects.
+        """
+        if self.input_features:
+            self.input_features = {
+                key: ft
+                for key, ft in self.input_features.items()
+                if key in (OBS_STATE, OBS_ENV_STATE) or (ft.type is FeatureType.VISUAL and self.use_images)
+            }
+        if self.output_features:
+            self.output_features = {key: ft for key, ft in self.output_features.items() if key == ACTION}
+
+        state = self.robot_state_feature
+        if state is None:
+            raise ConfigError(f"The policy needs '{OBS_STATE}' among its input features.")
+        if tuple(state.shape) != (STATE_DIM,):
+            raise ConfigError(f"'{OBS_STATE}' must have shape ({STATE_DIM},), got {tuple(state.shape)}.")
+        action = self.action_feature
+        if action is None:
+            raise ConfigError(f"The policy needs '{ACTION}' among its output features.")
+        if tuple(action.shape) != (STATE_DIM,):
+            raise ConfigError(f"'{ACTION}' must have shape ({STATE_DIM},), got {tuple(action.shape)}.")
+        if not self.image_features and self.env_state_feature is None:
+            reason = "use_images=False" if not self.use_images else "the dataset has no camera"
+            raise ConfigError(
+                f"With {reason} the policy needs '{OBS_ENV_STATE}' (e.g. object poses) as input; "
+                "record it, or train with images."
+            )
+        try:
+            super().validate_features()
+        except ValueError as e:
+            raise ConfigError(str(e)) from e

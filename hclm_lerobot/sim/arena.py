@@ -1,0 +1,137 @@
+"""Arenas (floor + furniture) and props (bottle, rod, container) as dm_control ``mjcf`` models.
+
+Task-relevant furniture (``table_a``, ``table_b``) are static bodies whose pose the task sets
+per episode through ``model.body_pos``/``body_quat`` (static bodies are re-read by MuJoCo's
+kinematics every step), so an arbitrary global yaw moves them with the rest of the layout.
+Decorative furniture stays where the arena puts it, away from the workspace.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from dm_control import mjcf
+
+from hclm_lerobot.errors import ConfigError
+
+ARENAS = ("kitchen", "warehouse")
+PROPS = ("bottle", "rod", "container")
+TASK_TABLES = ("table_a", "table_b")
+
+# Prop dimensions [m] and masses [kg].
+BOTTLE_RADIUS_M = 0.028
+BOTTLE_HALF_HEIGHT_M = 0.09
+BOTTLE_MASS_KG = 0.25
+ROD_HALF_LENGTH_M = 0.45
+ROD_RADIUS_M = 0.018
+ROD_MASS_KG = 0.8
+CONTAINER_HALF_INNER_M = 0.065
+CONTAINER_HALF_HEIGHT_M = 0.07
+CONTAINER_WALL_M = 0.006
+CONTAINER_MASS_KG = 0.25
+TABLE_HEIGHT_M = 0.36
+TABLE_HALF_SIZE_M = (0.25, 0.3)
+PROP_FRICTION = (1.2, 0.02, 0.001)
+# Contype/conaffinity of props: touch the floor, furniture, trunks (bit 1) and arms (bit 2).
+PROP_CONTYPE, PROP_CONAFFINITY = 3, 1
+
+
+@dataclass(frozen=True)
+class ArenaSpec:
+    name: str
+    floor_rgb1: tuple[float, float, float]
+    floor_rgb2: tuple[float, float, float]
+    decor: tuple[tuple[str, tuple[float, float, float], tuple[float, float, float], tuple[float, ...]], ...]
+
+
+# (name, centre xyz [m], half sizes [m], rgba) of the decorative boxes, far from the workspace.
+_KITCHEN = ArenaSpec(
+    "kitchen",
+    (0.80, 0.75, 0.65),
+    (0.70, 0.64, 0.55),
+    (
+        ("counter_back", (0.0, 4.2, 0.45), (3.0, 0.3, 0.45), (0.85, 0.85, 0.82, 1)),
+        ("upper_cabinets", (0.0, 4.3, 1.7), (3.0, 0.2, 0.35), (0.6, 0.45, 0.3, 1)),
+        ("fridge", (3.6, 4.0, 0.9), (0.4, 0.4, 0.9), (0.9, 0.9, 0.92, 1)),
+        ("island", (-3.6, -3.6, 0.45), (0.8, 0.5, 0.45), (0.55, 0.4, 0.28, 1)),
+        ("wall_n", (0.0, 4.6, 1.3), (5.0, 0.05, 1.3), (0.93, 0.91, 0.86, 1)),
+    ),
+)
+_WAREHOUSE = ArenaSpec(
+    "warehouse",
+    (0.45, 0.45, 0.47),
+    (0.40, 0.40, 0.42),
+    (
+        ("shelf_1", (-4.0, 4.0, 1.0), (1.5, 0.4, 1.0), (0.2, 0.35, 0.7, 1)),
+        ("shelf_2", (0.0, 4.2, 1.0), (1.5, 0.4, 1.0), (0.2, 0.35, 0.7, 1)),
+        ("shelf_3", (4.0, 4.0, 1.0), (1.5, 0.4, 1.0), (0.2, 0.35, 0.7, 1)),
+        ("pallet_1", (-4.0, -3.8, 0.3), (0.6, 0.5, 0.3), (0.62, 0.48, 0.3, 1)),
+        ("pallet_2", (4.0, -3.8, 0.45), (0.6, 0.5, 0.45), (0.62, 0.48, 0.3, 1)),
+    ),
+)
+_ARENA_SPECS = {"kitchen": _KITCHEN, "warehouse": _WAREHOUSE}
+
+
+def check_arena_name(name: str) -> str:
+    if name not in _ARENA_SPECS:
+        raise ConfigError(f"unknown arena {name!r}; choose one of {ARENAS}")
+    return name
+
+
+def build_arena(name: str, offscreen_hw: tuple[int, int] = (480, 640)) -> mjcf.RootElement:
+    """The arena's MJCF root: lights, floor, decorative and task furniture; shadows off."""
+    spec = _ARENA_SPECS[check_arena_name(name)]
+    root = mjcf.RootElement(model=f"hclm_{name}")
+    root.visual.quality.shadowsize = 0
+    root.visual.get_children("global").offheight = offscreen_hw[0]
+    root.visual.get_children("global").offwidth = offscreen_hw[1]
+    root.visual.headlight.ambient = [0.45, 0.45, 0.45]
+    root.visual.headlight.diffuse = [0.5, 0.5, 0.5]
+    root.asset.add(
+        "texture", name="floor_tex", type="2d", builtin="checker", rgb1=spec.floor_rgb1, rgb2=spec.floor_rgb2,
+        width=256, height=256,
+    )
+    root.asset.add("material", name="floor_mat", texture="floor_tex", texrepeat=[10, 10], reflectance=0.0)
+    root.asset.add("texture", name="sky", type="skybox", builtin="gradient", rgb1=[0.6, 0.7, 0.8], rgb2=[0.2, 0.25, 0.3], width=64, height=64)
+    root.worldbody.add("light", name="sun", pos=[0, 0, 6], dir=[0, 0, -1], directional="true", castshadow="false", diffuse=[0.6, 0.6, 0.6])
+    root.worldbody.add("geom", name="floor", type="plane", size=[12, 12, 0.1], material="floor_mat", friction=[1.0, 0.02, 0.001])
+    for decor_name, pos, half, rgba in spec.decor:
+        root.worldbody.add("geom", name=decor_name, type="box", pos=pos, size=half, rgba=rgba)
+    table_rgba = (0.62, 0.5, 0.36, 1) if name == "kitchen" else (0.55, 0.45, 0.3, 1)
+    for table in TASK_TABLES:
+        body = root.worldbody.add("body", name=table, pos=[0, 0, 0])
+        body.add(
+            "geom", name=f"{table}_top", type="box", pos=[0, 0, TABLE_HEIGHT_M / 2],
+            size=[TABLE_HALF_SIZE_M[0], TABLE_HALF_SIZE_M[1], TABLE_HEIGHT_M / 2], rgba=table_rgba,
+            contype=1, conaffinity=3,
+        )
+        body.add("site", name=f"{table}_target", pos=[0, 0, TABLE_HEIGHT_M + 0.001], size=[0.04, 0.001], type="cylinder", rgba=[0.1, 0.8, 0.2, 0.6])
+    _add_props(root)
+    return root
+
+
+def _add_props(root: mjcf.RootElement) -> None:
+    common = dict(contype=PROP_CONTYPE, conaffinity=PROP_CONAFFINITY, condim=4, friction=PROP_FRICTION)
+    bottle = root.worldbody.add("body", name="bottle", pos=[0, 0, -5])
+    bottle.add("freejoint", name="bottle_free")
+    bottle.add(
+        "geom", name="bottle_geom", type="cylinder", size=[BOTTLE_RADIUS_M, BOTTLE_HALF_HEIGHT_M],
+        mass=BOTTLE_MASS_KG, rgba=[0.1, 0.5, 0.9, 1], **common,
+    )
+    bottle.add("geom", name="bottle_cap", type="cylinder", size=[0.012, 0.012], pos=[0, 0, BOTTLE_HALF_HEIGHT_M + 0.012], mass=0.01, rgba=[0.9, 0.9, 0.9, 1], **common)
+
+    rod = root.worldbody.add("body", name="rod", pos=[0, 0, -5])
+    rod.add("freejoint", name="rod_free")
+    rod.add(
+        "geom", name="rod_geom", type="capsule", size=[ROD_RADIUS_M, ROD_HALF_LENGTH_M], euler=[0, 1.5707963267948966, 0],
+        mass=ROD_MASS_KG, rgba=[0.85, 0.55, 0.1, 1], **common,
+    )
+
+    box = root.worldbody.add("body", name="container", pos=[0, 0, -5])
+    box.add("freejoint", name="container_free")
+    a, h, t = CONTAINER_HALF_INNER_M, CONTAINER_HALF_HEIGHT_M, CONTAINER_WALL_M
+    wall_mass = CONTAINER_MASS_KG / 5
+    rgba = [0.8, 0.2, 0.25, 1]
+    box.add("geom", name="container_bottom", type="box", pos=[0, 0, -h + t / 2], size=[a + t, a + t, t / 2], mass=wall_mass, rgba=rgba, **common)
+    for i, (px, py, sx, sy) in enumerate(((a + t / 2, 0, t / 2, a + t), (-a - t / 2, 0, t / 2, a + t), (0, a + t / 2, a, t / 2), (0, -a - t / 2, a, t / 2))):
+        box.add("geom", name=f"container_wall{i}", type="box", pos=[px, py, 0], size=[sx, sy, h], mass=wall_mass, rgba=rgba, **common)

@@ -1,0 +1,366 @@
+"""The dual quadruped-manipulator scene: two ``Go2ArxRobot`` entities, an arena and props.
+
+Rates (DESIGN.md): physics 1 ms; a control tick (the WBC) runs ``substeps_per_tick`` physics
+steps. Whatever must run at the physics rate (the legs' PD torques, a push) registers a
+substep callback. All poses are world-frame; quaternions are (w, x, y, z).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from collections.abc import Callable, Sequence  # noqa: E402
+from dataclasses import dataclass, field  # noqa: E402
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+from dm_control import mjcf  # noqa: E402
+
+from hclm_lerobot.errors import ConfigError, SimulationError  # noqa: E402
+from hclm_lerobot.sim import arena as arena_lib  # noqa: E402
+from hclm_lerobot.sim import arx5_params as arx  # noqa: E402
+from hclm_lerobot.sim import robot as robot_lib  # noqa: E402
+from hclm_lerobot.sim.camera import FisheyeConfig, pinhole_to_fisheye  # noqa: E402
+
+ROBOT_NAMES = ("robot1", "robot2")
+# Default standing leg pose of the Go2 walking policy, per leg (hip, thigh, calf) [rad].
+LEG_DEFAULT_POSE = (0.0, 0.8, -1.5)
+# Geom groups drawn by the wrist cameras (low poly: no Go2 meshes) and the third-person view.
+WRIST_GEOMGROUP = (1, 1, 0, 1, 0, 0)
+THIRD_PERSON_GEOMGROUP = (1, 1, 1, 0, 0, 0)
+MAX_ABS_QVEL = 200.0  # [rad/s or m/s] beyond this the simulation is considered blown up
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """What to build and how fast to step it."""
+
+    arena: str = "kitchen"
+    physics_dt_s: float = 0.001
+    control_dt_s: float = 0.01
+    camera: FisheyeConfig = field(default_factory=FisheyeConfig)
+    robot: robot_lib.RobotModelConfig = field(default_factory=robot_lib.RobotModelConfig)
+    third_person_hw: tuple[int, int] = (360, 640)
+
+    def __post_init__(self) -> None:
+        arena_lib.check_arena_name(self.arena)
+        if not 0 < self.physics_dt_s <= 0.005:
+            raise ConfigError(f"{self.physics_dt_s=} must be in (0, 0.005] s")
+        ratio = self.control_dt_s / self.physics_dt_s
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ConfigError(f"{self.control_dt_s=} must be a whole multiple of {self.physics_dt_s=}")
+        if abs(self.camera.render_fovy_deg - self.robot.camera_render_fovy_deg) > 1e-9:
+            raise ConfigError(
+                f"{self.camera.render_fovy_deg=} must equal {self.robot.camera_render_fovy_deg=} (the MJCF camera)"
+            )
+        h, w = self.third_person_hw
+        if not (16 <= h <= 2048 and 16 <= w <= 2048):
+            raise ConfigError(f"{self.third_person_hw=} must be within [16, 2048] pixels")
+
+    @property
+    def substeps_per_tick(self) -> int:
+        return round(self.control_dt_s / self.physics_dt_s)
+
+
+@dataclass(frozen=True)
+class RobotHandles:
+    """Indices of one robot in the compiled model (never index a robot's arrays by hand)."""
+
+    name: str
+    base_qpos: int  # free joint: qpos[base_qpos : base_qpos + 7] = (x, y, z, qw, qx, qy, qz)
+    base_dof: int  # qvel[base_dof : +6] = (v world, ω body)
+    trunk_body: int
+    leg_qpos: np.ndarray  # (12,) MJCF order FL, FR, RL, RR x (hip, thigh, calf)
+    leg_dof: np.ndarray
+    leg_actuators: np.ndarray
+    leg_torque_limit: np.ndarray
+    leg_joint_names: tuple[str, ...]
+    arm_qpos: np.ndarray  # (6,)
+    arm_dof: np.ndarray
+    arm_actuators: np.ndarray
+    gripper_actuator: int
+    finger_qpos: np.ndarray  # (2,)
+    ee_site: int
+    ft_site: int
+    imu_site: int
+    force_sensor_adr: int
+    torque_sensor_adr: int
+    camera: int
+    gripper_body: int
+    body_ids: np.ndarray  # every body of this robot
+    foot_geoms: np.ndarray
+
+
+class DualRobotScene:
+    """Two Go2+ARX5 robots in an arena with props, stepped at the physics rate."""
+
+    def __init__(self, config: SceneConfig | None = None) -> None:
+        self.config = config or SceneConfig()
+        cfg = self.config
+        root = arena_lib.build_arena(cfg.arena, offscreen_hw=cfg.third_person_hw)
+        root.option.timestep = cfg.physics_dt_s
+        root.option.integrator = "Euler"
+        root.option.cone = "elliptic"
+        root.option.impratio = 100.0
+        self._arena_root = root
+        self.robots_entities = [robot_lib.Go2ArxRobot(name=n, config=cfg.robot) for n in ROBOT_NAMES]
+        for entity in self.robots_entities:
+            frame = root.attach(entity.mjcf_model)
+            frame.add("freejoint")
+        self.physics = mjcf.Physics.from_mjcf_model(root)
+        self.model: mujoco.MjModel = self.physics.model.ptr
+        self.data: mujoco.MjData = self.physics.data.ptr
+        self.robots = tuple(self._handles(n) for n in ROBOT_NAMES)
+        self._substep_callbacks: list[Callable[[], None]] = []
+        self._renderer: mujoco.Renderer | None = None
+        self._third_renderer: mujoco.Renderer | None = None
+        self._prop_qpos = {p: int(self.model.jnt_qposadr[self.model.joint(f"{p}_free").id]) for p in arena_lib.PROPS}
+        self._prop_dof = {p: int(self.model.jnt_dofadr[self.model.joint(f"{p}_free").id]) for p in arena_lib.PROPS}
+        self._table_body = {t: self.model.body(t).id for t in arena_lib.TASK_TABLES}
+        self.time_s = 0.0
+
+    # -- model bookkeeping ---------------------------------------------------------------------
+    def _handles(self, name: str) -> RobotHandles:
+        m = self.model
+
+        def jid(j: str) -> int:
+            return m.joint(f"{name}/{j}").id
+
+        legs = [jid(j) for j in robot_lib.LEG_JOINT_NAMES]
+        arm = [jid(j) for j in arx.ARM_JOINT_NAMES]
+        act_of_joint = {int(m.actuator_trnid[a, 0]): a for a in range(m.nu)}
+        free = m.joint(f"{name}/").id  # the attachment frame's free joint
+        trunk = m.body(f"{name}/{robot_lib.TRUNK_BODY}").id
+        root_body = m.body_rootid[trunk]
+        body_ids = np.array([b for b in range(m.nbody) if m.body_rootid[b] == root_body])
+        leg_act = np.array([act_of_joint[j] for j in legs])
+        return RobotHandles(
+            name=name,
+            base_qpos=int(m.jnt_qposadr[free]),
+            base_dof=int(m.jnt_dofadr[free]),
+            trunk_body=trunk,
+            leg_qpos=m.jnt_qposadr[legs].copy(),
+            leg_dof=m.jnt_dofadr[legs].copy(),
+            leg_actuators=leg_act,
+            leg_torque_limit=m.actuator_ctrlrange[leg_act, 1].copy(),
+            leg_joint_names=robot_lib.LEG_JOINT_NAMES,
+            arm_qpos=m.jnt_qposadr[arm].copy(),
+            arm_dof=m.jnt_dofadr[arm].copy(),
+            arm_actuators=np.array([act_of_joint[j] for j in arm]),
+            gripper_actuator=m.actuator(f"{name}/{robot_lib.GRIPPER_ACTUATOR}").id,
+            finger_qpos=m.jnt_qposadr[[jid(j) for j in robot_lib.FINGER_JOINTS]].copy(),
+            ee_site=m.site(f"{name}/{robot_lib.EE_SITE}").id,
+            ft_site=m.site(f"{name}/{robot_lib.FT_SITE}").id,
+            imu_site=m.site(f"{name}/{robot_lib.IMU_SITE}").id,
+            force_sensor_adr=int(m.sensor_adr[m.sensor(f"{name}/wrist_force").id]),
+            torque_sensor_adr=int(m.sensor_adr[m.sensor(f"{name}/wrist_torque").id]),
+            camera=m.camera(f"{name}/{robot_lib.WRIST_CAMERA}").id,
+            gripper_body=m.body(f"{name}/{arx.GRIPPER_BODY}").id,
+            body_ids=body_ids,
+            foot_geoms=np.array([m.geom(f"{name}/{g}").id for g in robot_lib.FOOT_GEOMS]),
+        )
+
+    # -- episode set-up ------------------------------------------------------------------------
+    def reset(
+        self,
+        base_poses_xy_yaw: Sequence[tuple[float, float, float]] = ((0.0, 0.0, 0.0), (1.5, 0.0, np.pi)),
+        arm_q: Sequence[np.ndarray] | None = None,
+    ) -> None:
+        """Stand both robots on the floor at ``(x, y, yaw)`` in the default leg pose, at rest.
+
+        Props and task tables are parked out of the way (8 m away in -y); tasks place them.
+        """
+        if len(base_poses_xy_yaw) != len(self.robots):
+            raise ConfigError(f"need {len(self.robots)} base poses, got {len(base_poses_xy_yaw)}")
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        arm_q = arm_q if arm_q is not None else [arx.Q_NOMINAL] * len(self.robots)
+        for h, (x, y, yaw), q in zip(self.robots, base_poses_xy_yaw, arm_q, strict=True):
+            d.qpos[h.base_qpos : h.base_qpos + 3] = [x, y, 0.5]
+            d.qpos[h.base_qpos + 3 : h.base_qpos + 7] = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
+            d.qpos[h.leg_qpos] = np.tile(LEG_DEFAULT_POSE, 4)
+            d.qpos[h.arm_qpos] = q
+            d.ctrl[h.arm_actuators] = q
+            d.qpos[h.finger_qpos] = arx.FINGER_STROKE_M
+            d.ctrl[h.gripper_actuator] = arx.FINGER_STROKE_M
+        for i, prop in enumerate(arena_lib.PROPS):
+            self.set_prop_pose(prop, np.array([-6.0 + 1.0 * i, -8.0, 0.2]), np.array([1.0, 0, 0, 0]))
+        for i, table in enumerate(arena_lib.TASK_TABLES):
+            self.set_table_pose(table, 4.0 + 1.0 * i, -8.0, 0.0)
+        mujoco.mj_forward(m, d)
+        for h in self.robots:
+            lowest = min(float(d.geom_xpos[g][2] - m.geom_size[g][0]) for g in h.foot_geoms)
+            d.qpos[h.base_qpos + 2] -= lowest
+        mujoco.mj_forward(m, d)
+        self.time_s = 0.0
+
+    def set_prop_pose(self, prop: str, pos: np.ndarray, quat: np.ndarray) -> None:
+        if prop not in self._prop_qpos:
+            raise ConfigError(f"unknown prop {prop!r}; choose one of {arena_lib.PROPS}")
+        a, v = self._prop_qpos[prop], self._prop_dof[prop]
+        self.data.qpos[a : a + 3] = pos
+        self.data.qpos[a + 3 : a + 7] = quat
+        self.data.qvel[v : v + 6] = 0.0
+
+    def prop_pose(self, prop: str) -> tuple[np.ndarray, np.ndarray]:
+        a = self._prop_qpos[prop]
+        return self.data.qpos[a : a + 3].copy(), self.data.qpos[a + 3 : a + 7].copy()
+
+    def prop_velocity(self, prop: str) -> np.ndarray:
+        v = self._prop_dof[prop]
+        return self.data.qvel[v : v + 6].copy()
+
+    def set_table_pose(self, table: str, x: float, y: float, yaw: float) -> None:
+        """Move a static task table (takes effect at the next kinematics pass)."""
+        if table not in self._table_body:
+            raise ConfigError(f"unknown table {table!r}; choose one of {arena_lib.TASK_TABLES}")
+        b = self._table_body[table]
+        self.model.body_pos[b] = [x, y, 0.0]
+        self.model.body_quat[b] = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
+
+    def table_pose(self, table: str) -> tuple[np.ndarray, np.ndarray]:
+        b = self._table_body[table]
+        return self.data.xpos[b].copy(), self.data.xquat[b].copy()
+
+    # -- stepping --------------------------------------------------------------------------------
+    def add_substep_callback(self, fn: Callable[[], None]) -> None:
+        """Run ``fn`` before every physics step (e.g. a leg PD loop at 1 kHz)."""
+        self._substep_callbacks.append(fn)
+
+    def clear_substep_callbacks(self) -> None:
+        self._substep_callbacks.clear()
+
+    def step(self, n_physics_steps: int | None = None) -> None:
+        """Advance ``n_physics_steps`` (default: one control tick), running substep callbacks.
+
+        Raises :class:`SimulationError` if the state becomes non-finite or explodes.
+        """
+        n = self.config.substeps_per_tick if n_physics_steps is None else int(n_physics_steps)
+        m, d = self.model, self.data
+        for _ in range(n):
+            for fn in self._substep_callbacks:
+                fn()
+            mujoco.mj_step(m, d)
+        self.time_s += n * self.config.physics_dt_s
+        if not np.all(np.isfinite(d.qpos)) or np.max(np.abs(d.qvel)) > MAX_ABS_QVEL:
+            raise SimulationError(
+                f"simulation blew up at t={self.time_s:.3f} s (non-finite or |qvel| > {MAX_ABS_QVEL}); "
+                "check the actions and the physics time step"
+            )
+
+    # -- robot state -----------------------------------------------------------------------------
+    def base_pose(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Trunk position [m] and quaternion (w, x, y, z) in the world."""
+        h = self.robots[i]
+        q = self.data.qpos
+        return q[h.base_qpos : h.base_qpos + 3].copy(), q[h.base_qpos + 3 : h.base_qpos + 7].copy()
+
+    def base_twist(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Trunk linear velocity (world) [m/s] and angular velocity (body frame) [rad/s]."""
+        h = self.robots[i]
+        v = self.data.qvel
+        return v[h.base_dof : h.base_dof + 3].copy(), v[h.base_dof + 3 : h.base_dof + 6].copy()
+
+    def ee_pose(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """End-effector site position [m] and quaternion (w, x, y, z) in the world."""
+        h = self.robots[i]
+        quat = np.empty(4)
+        mujoco.mju_mat2Quat(quat, self.data.site_xmat[h.ee_site])
+        return self.data.site_xpos[h.ee_site].copy(), quat
+
+    def arm_q(self, i: int) -> np.ndarray:
+        return self.data.qpos[self.robots[i].arm_qpos].copy()
+
+    def arm_qd(self, i: int) -> np.ndarray:
+        return self.data.qvel[self.robots[i].arm_dof].copy()
+
+    def leg_q(self, i: int) -> np.ndarray:
+        return self.data.qpos[self.robots[i].leg_qpos].copy()
+
+    def gripper_opening(self, i: int) -> float:
+        """Each finger's opening [m] (0 closed .. FINGER_STROKE_M open), averaged."""
+        return float(np.mean(self.data.qpos[self.robots[i].finger_qpos]))
+
+    def wrist_wrench_sensor(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Raw wrist F/T reading (force [N], torque [N m]) in the sensor (gripper) frame.
+
+        MuJoCo's force/torque sensors report the interaction between the gripper subtree and
+        link 6: it includes the gripper's own weight and inertia (compensate downstream).
+        """
+        h = self.robots[i]
+        s = self.data.sensordata
+        return s[h.force_sensor_adr : h.force_sensor_adr + 3].copy(), s[h.torque_sensor_adr : h.torque_sensor_adr + 3].copy()
+
+    def ft_frame(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """World position and rotation matrix of the wrist F/T site."""
+        h = self.robots[i]
+        return self.data.site_xpos[h.ft_site].copy(), self.data.site_xmat[h.ft_site].reshape(3, 3).copy()
+
+    def gripper_subtree_mass(self, i: int) -> float:
+        return float(self.model.body_subtreemass[self.robots[i].gripper_body])
+
+    # -- commands ----------------------------------------------------------------------------------
+    def set_arm_targets(self, i: int, q: np.ndarray) -> None:
+        h = self.robots[i]
+        q = np.asarray(q, dtype=float)
+        if q.shape != (arx.N_ARM,) or not np.all(np.isfinite(q)):
+            raise ConfigError(f"arm target must be {arx.N_ARM} finite joint angles, got {q!r}")
+        self.data.ctrl[h.arm_actuators] = np.clip(q, arx.Q_LOWER, arx.Q_UPPER)
+
+    def set_gripper(self, i: int, command: float) -> None:
+        """Gripper command in [0, 1]: 0 open, 1 closed."""
+        self.data.ctrl[self.robots[i].gripper_actuator] = robot_lib.gripper_command_to_ctrl(command)
+
+    def apply_base_force(self, i: int, force_world_n: np.ndarray) -> None:
+        """External force on the trunk's centre of mass (stays until changed)."""
+        self.data.xfrc_applied[self.robots[i].trunk_body, :3] = force_world_n
+
+    # -- contacts --------------------------------------------------------------------------------
+    def robot_of_body(self, body: int) -> int | None:
+        for i, h in enumerate(self.robots):
+            if body in h.body_ids:
+                return i
+        return None
+
+    def fallen(self, i: int, min_height_m: float = 0.15, max_tilt_rad: float = 1.0) -> bool:
+        pos, quat = self.base_pose(i)
+        w, x, y, z = quat
+        up_z = 1 - 2 * (x * x + y * y)  # z component of the body z axis
+        return bool(pos[2] < min_height_m or up_z < np.cos(max_tilt_rad))
+
+    # -- rendering -------------------------------------------------------------------------------
+    def render_wrist(self, i: int) -> np.ndarray:
+        """The robot's wrist fisheye image (h, w, 3) uint8, drawn with low-poly geometry."""
+        cam = self.config.camera
+        rh, rw = cam.render_hw
+        if self._renderer is None:
+            self._renderer = mujoco.Renderer(self.model, height=rh, width=rw)
+            self._wrist_opt = mujoco.MjvOption()
+            self._wrist_opt.geomgroup[:] = WRIST_GEOMGROUP
+        self._renderer.update_scene(self.data, camera=self.robots[i].camera, scene_option=self._wrist_opt)
+        return pinhole_to_fisheye(self._renderer.render(), cam)
+
+    def render_third_person(self, lookat: np.ndarray | None = None, distance_m: float = 3.2,
+                            azimuth_deg: float = 135.0, elevation_deg: float = -30.0) -> np.ndarray:
+        """A third-person view with the Go2 meshes, tracking the robots' midpoint by default."""
+        h, w = self.config.third_person_hw
+        if self._third_renderer is None:
+            self._third_renderer = mujoco.Renderer(self.model, height=h, width=w)
+            self._third_opt = mujoco.MjvOption()
+            self._third_opt.geomgroup[:] = THIRD_PERSON_GEOMGROUP
+            self._third_cam = mujoco.MjvCamera()
+        cam = self._third_cam
+        if lookat is None:
+            lookat = np.mean([self.base_pose(i)[0] for i in range(len(self.robots))], axis=0)
+        cam.lookat[:] = lookat
+        cam.distance, cam.azimuth, cam.elevation = distance_m, azimuth_deg, elevation_deg
+        self._third_renderer.update_scene(self.data, camera=cam, scene_option=self._third_opt)
+        return self._third_renderer.render()
+
+    def close(self) -> None:
+        for r in (self._renderer, self._third_renderer):
+            if r is not None:
+                r.close()
+        self._renderer = self._third_renderer = None

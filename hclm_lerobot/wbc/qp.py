@@ -1,0 +1,327 @@
+"""Reactive whole-body velocity QP of one robot (proxsuite, dense, warm-started).
+
+Decision variable: the generalised velocity ``ν = [v_b, ω_b, q̇]`` (12,) — world-frame linear
+velocity of the base origin [m/s], world-frame angular velocity of the trunk [rad/s], arm joint
+rates [rad/s] (the convention of :mod:`hclm_lerobot.wbc.casadi_model`).
+
+Problem (``build_qp``)::
+
+    minimise_ν   ½ Σ_i w_i ‖J_i ν − e_i‖² + λ ‖ν‖²
+    subject to   lb <= ν <= ub                       (box: velocity limits ∩ joint-position limits)
+                 l  <= C ν <= u                      (optional rows, e.g. heading-frame base speed)
+
+which is the proxsuite form ``½ νᵀ H ν + gᵀ ν`` with::
+
+    H = Σ_i w_i J_iᵀ J_i + 2 λ I          # (12, 12), positive definite for λ > 0
+    g = −Σ_i w_i J_iᵀ e_i                  # (12,)
+
+so with no active bound the solution is the damped least squares
+``ν* = (Σ_i w_i J_iᵀ J_i + 2 λ I)⁻¹ Σ_i w_i J_iᵀ e_i``.
+
+Tasks are :class:`Task` NamedTuples ``(name, J (k, 12), target_velocity e (k,), weight w)``;
+typical ones (paper §III): the EE twist ``J = J_ee`` (6, 12) with
+``e = ẋ_des + Δẋ_adm + K_p · pose_error``, the base twist toward the MPC reference
+(:func:`base_velocity_task`) and the nominal arm posture (:func:`posture_task`).
+
+Joint-position limits enter as velocity bounds over one tick (:func:`velocity_bounds`)::
+
+    clip((q_min − q)/Δt, −q̇_max, q̇_max) <= q̇ <= clip((q_max − q)/Δt, −q̇_max, q̇_max)
+
+Clipping both sides into the same interval keeps ``lower <= upper`` for any ``q`` (also when
+``q`` is already outside its range: then the bounds exclude 0 and push the joint back).
+
+Base speed limits of a legged base are body-frame figures (forward 0.6 m/s, lateral 0.4 m/s):
+they are imposed as two rows ``|Rz(ψ)ᵀ v_xy| <= (v_fwd, v_lat)`` in the heading frame of yaw
+``ψ`` (:func:`heading_velocity_constraint`), so the limits turn with the robot. The world-frame
+box on ``v_x, v_y`` is the rectangle's circumscribed radius ``hypot(v_fwd, v_lat)``, redundant
+with the rows; pass the rows to :func:`build_qp` to get the real limit.
+
+A failed solve (status other than solved, or a non-finite ν) raises :class:`SolverError`; the
+caller (the 100 Hz controller) turns it into a hold (zero base twist, arm hold) for that tick.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+import proxsuite
+
+from hclm_lerobot.errors import ConfigError, GeometryError, SolverError
+from hclm_lerobot.sim.arx5_params import N_ARM, Q_LOWER, Q_UPPER, QD_LIMIT
+from hclm_lerobot.wbc.casadi_model import N_V
+
+# Base velocity limits of the Go2 as used by the WBC (the locomotion policy's tracked range).
+BASE_LINEAR_SPEED_LIMIT_M_S = (0.6, 0.4, 0.1)  # heading-frame forward, lateral; world vertical
+BASE_ANGULAR_RATE_LIMIT_RAD_S = (0.3, 0.3, 1.0)  # world roll-axis, pitch-axis, yaw rate
+# proxsuite takes finite bounds; larger magnitudes stand for "unbounded".
+_INFINITE_BOUND = 1e20
+
+
+class Task(NamedTuple):
+    """One least-squares task ``w ‖J ν − e‖²`` (``J`` (k, 12), ``e`` (k,), ``w`` >= 0 scalar)."""
+
+    name: str
+    J: np.ndarray  # (k, 12)
+    target_velocity: np.ndarray  # (k,)
+    weight: float
+
+
+class Bounds(NamedTuple):
+    """Box ``lower <= ν <= upper`` (each (12,)); ``±inf`` means unbounded."""
+
+    lower: np.ndarray  # (12,)
+    upper: np.ndarray  # (12,)
+
+
+class Constraint(NamedTuple):
+    """Rows ``lower <= C ν <= upper`` (``C`` (m, 12), ``lower``/``upper`` (m,))."""
+
+    C: np.ndarray  # (m, 12)
+    lower: np.ndarray  # (m,)
+    upper: np.ndarray  # (m,)
+
+
+class QPProblem(NamedTuple):
+    """``min ½ νᵀHν + gᵀν`` s.t. ``lb <= ν <= ub``, ``l <= C ν <= u`` (``C`` may have 0 rows)."""
+
+    H: np.ndarray  # (12, 12)
+    g: np.ndarray  # (12,)
+    lb: np.ndarray  # (12,)
+    ub: np.ndarray  # (12,)
+    C: np.ndarray  # (m, 12)
+    l: np.ndarray  # (m,)  # noqa: E741
+    u: np.ndarray  # (m,)
+
+
+def _positive_tuple(name: str, value: tuple[float, ...], size: int) -> None:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != (size,) or not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+        raise ConfigError(f"{name}={value!r} must be {size} finite values > 0")
+
+
+@dataclass(frozen=True)
+class VelocityQPConfig:
+    """Settings of :class:`VelocityQP` and of the bound helpers.
+
+    ``damping`` is λ in ``λ‖ν‖²``; ``dt_s`` [s] the tick over which joint-position limits are
+    turned into velocity bounds (the WBC period, 10 ms). Limits default to the Go2 figures above
+    and the ARX5 table (:data:`hclm_lerobot.sim.arx5_params.QD_LIMIT`, ``Q_LOWER``/``Q_UPPER``).
+    """
+
+    damping: float = 1e-4
+    dt_s: float = 0.01
+    base_linear_speed_limit_m_s: tuple[float, float, float] = BASE_LINEAR_SPEED_LIMIT_M_S
+    base_angular_rate_limit_rad_s: tuple[float, float, float] = BASE_ANGULAR_RATE_LIMIT_RAD_S
+    arm_velocity_limit_rad_s: tuple[float, ...] = field(default_factory=lambda: tuple(QD_LIMIT.tolist()))
+    q_lower_rad: tuple[float, ...] = field(default_factory=lambda: tuple(Q_LOWER.tolist()))
+    q_upper_rad: tuple[float, ...] = field(default_factory=lambda: tuple(Q_UPPER.tolist()))
+    eps_abs: float = 1e-9
+    max_iter: int = 1000
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.damping) and self.damping > 0):
+            raise ConfigError(f"{self.damping=} must be finite and > 0 (it makes H positive definite)")
+        if not (math.isfinite(self.dt_s) and self.dt_s > 0):
+            raise ConfigError(f"{self.dt_s=} must be finite and > 0")
+        _positive_tuple("base_linear_speed_limit_m_s", self.base_linear_speed_limit_m_s, 3)
+        _positive_tuple("base_angular_rate_limit_rad_s", self.base_angular_rate_limit_rad_s, 3)
+        _positive_tuple("arm_velocity_limit_rad_s", self.arm_velocity_limit_rad_s, N_ARM)
+        lo, hi = np.asarray(self.q_lower_rad, dtype=float), np.asarray(self.q_upper_rad, dtype=float)
+        if lo.shape != (N_ARM,) or hi.shape != (N_ARM,) or not np.all(np.isfinite(lo) & np.isfinite(hi)):
+            raise ConfigError(f"{self.q_lower_rad=} and {self.q_upper_rad=} must be {N_ARM} finite values each")
+        if np.any(lo > hi):
+            raise ConfigError(f"{self.q_lower_rad=} must be <= {self.q_upper_rad=} element-wise")
+        if not (math.isfinite(self.eps_abs) and self.eps_abs > 0):
+            raise ConfigError(f"{self.eps_abs=} must be finite and > 0")
+        if self.max_iter < 1:
+            raise ConfigError(f"{self.max_iter=} must be >= 1")
+
+    @property
+    def velocity_limit(self) -> np.ndarray:
+        """Symmetric world-frame box ``|ν| <= velocity_limit`` (12,).
+
+        ``[hypot(v_fwd, v_lat)] * 2, v_z, ω_x, ω_y, ω_z, q̇_max (6)``; the planar entries are the
+        circumscribed radius of the heading-frame rectangle (see :func:`heading_velocity_constraint`).
+        """
+        v_fwd, v_lat, v_z = self.base_linear_speed_limit_m_s
+        v_xy = math.hypot(v_fwd, v_lat)
+        return np.array(
+            [v_xy, v_xy, v_z, *self.base_angular_rate_limit_rad_s, *self.arm_velocity_limit_rad_s], dtype=float
+        )
+
+
+def _finite_vector(name: str, value: np.ndarray, size: int) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != (size,):
+        raise GeometryError(f"{name} has shape {arr.shape}, expected ({size},)")
+    if not np.all(np.isfinite(arr)):
+        raise GeometryError(f"{name} contains non-finite values: {arr}")
+    return arr
+
+
+def velocity_bounds(q: np.ndarray, cfg: VelocityQPConfig) -> Bounds:
+    """Velocity box ∩ joint-position limits over one tick (module doc), always ``lower <= upper``.
+
+    ``q`` (6,) [rad] the current arm joints. Base entries are ``±cfg.velocity_limit``.
+    """
+    q = _finite_vector("q", q, N_ARM)
+    limit = cfg.velocity_limit
+    lower, upper = -limit.copy(), limit.copy()
+    qd_max = limit[6:]
+    lower[6:] = np.clip((np.asarray(cfg.q_lower_rad) - q) / cfg.dt_s, -qd_max, qd_max)
+    upper[6:] = np.clip((np.asarray(cfg.q_upper_rad) - q) / cfg.dt_s, -qd_max, qd_max)
+    return Bounds(lower, upper)
+
+
+def heading_velocity_constraint(yaw_rad: float, cfg: VelocityQPConfig) -> Constraint:
+    """Heading-frame base speed rows ``|Rz(ψ)ᵀ [v_x, v_y]| <= (v_fwd, v_lat)`` (2 rows of ν)."""
+    if not math.isfinite(yaw_rad):
+        raise GeometryError(f"{yaw_rad=} must be finite")
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    C = np.zeros((2, N_V))
+    C[0, :2] = (c, s)  # forward component
+    C[1, :2] = (-s, c)  # lateral component
+    v = np.asarray(cfg.base_linear_speed_limit_m_s[:2], dtype=float)
+    return Constraint(C, -v, v.copy())
+
+
+def base_velocity_task(target_twist: np.ndarray, weight: float, name: str = "base") -> Task:
+    """Base twist task: ``J = [I₆ 0]`` (6, 12), ``e = [v_b,ref; ω_b,ref]`` (world frame)."""
+    J = np.zeros((6, N_V))
+    J[:, :6] = np.eye(6)
+    return Task(name, J, np.asarray(target_twist, dtype=float), weight)
+
+
+def posture_task(q: np.ndarray, q_nominal: np.ndarray, gain_1_s: float, weight: float, name: str = "posture") -> Task:
+    """Arm posture task: ``J = [0 I₆]`` (6, 12), ``e = K (q_nom − q)`` with ``K = gain_1_s`` [1/s]."""
+    J = np.zeros((N_ARM, N_V))
+    J[:, 6:] = np.eye(N_ARM)
+    return Task(name, J, gain_1_s * (np.asarray(q_nominal, dtype=float) - np.asarray(q, dtype=float)), weight)
+
+
+def _check_task(task: Task) -> tuple[np.ndarray, np.ndarray, float]:
+    J = np.asarray(task.J, dtype=float)
+    e = np.asarray(task.target_velocity, dtype=float)
+    if J.ndim != 2 or J.shape[1] != N_V:
+        raise GeometryError(f"task {task.name!r}: J has shape {J.shape}, expected (k, {N_V})")
+    if e.shape != (J.shape[0],):
+        raise GeometryError(f"task {task.name!r}: target_velocity has shape {e.shape}, expected ({J.shape[0]},)")
+    if not (np.all(np.isfinite(J)) and np.all(np.isfinite(e))):
+        raise GeometryError(f"task {task.name!r}: J or target_velocity contains non-finite values")
+    w = float(task.weight)
+    if not (math.isfinite(w) and w >= 0):
+        raise GeometryError(f"task {task.name!r}: {w=} must be finite and >= 0")
+    return J, e, w
+
+
+def _check_interval(name: str, lower: np.ndarray, upper: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+    lo, hi = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
+    if lo.shape != (size,) or hi.shape != (size,):
+        raise GeometryError(f"{name}: lower {lo.shape} / upper {hi.shape} must both have shape ({size},)")
+    if np.any(np.isnan(lo)) or np.any(np.isnan(hi)):
+        raise GeometryError(f"{name}: bounds contain NaN")
+    if np.any(lo > hi):
+        raise GeometryError(f"{name}: lower > upper at {np.flatnonzero(lo > hi).tolist()}")
+    return np.clip(lo, -_INFINITE_BOUND, _INFINITE_BOUND), np.clip(hi, -_INFINITE_BOUND, _INFINITE_BOUND)
+
+
+def build_qp(
+    tasks: Sequence[Task],
+    bounds: Bounds,
+    cfg: VelocityQPConfig,
+    constraints: Sequence[Constraint] = (),
+) -> QPProblem:
+    """Assemble ``H = Σ w_i J_iᵀJ_i + 2λI``, ``g = −Σ w_i J_iᵀe_i`` and the limits (module doc).
+
+    Raises :class:`GeometryError` on a task or bound of the wrong shape or with non-finite values.
+    """
+    H = 2.0 * cfg.damping * np.eye(N_V)
+    g = np.zeros(N_V)
+    for task in tasks:
+        J, e, w = _check_task(task)
+        H += w * J.T @ J
+        g -= w * J.T @ e
+    lb, ub = _check_interval("bounds", bounds.lower, bounds.upper, N_V)
+    rows, lows, ups = [], [], []
+    for k, con in enumerate(constraints):
+        C = np.asarray(con.C, dtype=float)
+        if C.ndim != 2 or C.shape[1] != N_V or not np.all(np.isfinite(C)):
+            raise GeometryError(f"constraint {k}: C has shape {C.shape} (expected (m, {N_V})) or non-finite values")
+        lo, hi = _check_interval(f"constraint {k}", con.lower, con.upper, C.shape[0])
+        rows.append(C)
+        lows.append(lo)
+        ups.append(hi)
+    C_all = np.vstack(rows) if rows else np.zeros((0, N_V))
+    l_all = np.concatenate(lows) if lows else np.zeros(0)
+    u_all = np.concatenate(ups) if ups else np.zeros(0)
+    return QPProblem(H, g, lb, ub, C_all, l_all, u_all)
+
+
+class VelocityQP:
+    """Solves :class:`QPProblem` s with one reused ``proxsuite.proxqp.dense.QP`` (box constraints).
+
+    The solver object is initialised on the first :meth:`solve` (and again whenever the number of
+    constraint rows changes or after a failure); later calls ``update`` the matrices and start
+    from the previous primal-dual solution (``WARM_START_WITH_PREVIOUS_RESULT``).
+    """
+
+    def __init__(self, cfg: VelocityQPConfig | None = None) -> None:
+        self.cfg = cfg if cfg is not None else VelocityQPConfig()
+        self._qp: proxsuite.proxqp.dense.QP | None = None
+        self._n_in = -1
+
+    def reset(self) -> None:
+        """Forget the solver object and its warm start (the next solve is cold)."""
+        self._qp = None
+        self._n_in = -1
+
+    def _init(self, p: QPProblem) -> None:
+        n_in = p.C.shape[0]
+        qp = proxsuite.proxqp.dense.QP(N_V, 0, n_in, True)
+        qp.settings.eps_abs = self.cfg.eps_abs
+        qp.settings.eps_rel = 0.0
+        qp.settings.max_iter = self.cfg.max_iter
+        qp.settings.verbose = False
+        qp.settings.check_duality_gap = True
+        qp.settings.eps_duality_gap_abs = self.cfg.eps_abs
+        qp.settings.eps_duality_gap_rel = 0.0
+        qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+        C, l, u = (p.C, p.l, p.u) if n_in else (None, None, None)
+        qp.init(p.H, p.g, None, None, C, l, u, p.lb, p.ub)
+        self._qp, self._n_in = qp, n_in
+
+    def solve(self, problem: QPProblem) -> np.ndarray:
+        """Return ν (12,) minimising ``problem``; raises :class:`SolverError` if it is not solved.
+
+        The result is clipped into ``[lb, ub]`` (removes the solver's ``eps_abs`` overshoot).
+        """
+        if self._qp is None or problem.C.shape[0] != self._n_in:
+            self._init(problem)
+        else:
+            n_in = self._n_in
+            self._qp.update(
+                H=problem.H,
+                g=problem.g,
+                C=problem.C if n_in else None,
+                l=problem.l if n_in else None,
+                u=problem.u if n_in else None,
+                l_box=problem.lb,
+                u_box=problem.ub,
+                update_preconditioner=True,
+                # Restart the proximal parameters: proxsuite keeps the last solve's (tiny) mu_in,
+                # with which a warm start can be wrongly declared primal infeasible.
+                mu_in=self._qp.settings.default_mu_in,
+                rho=self._qp.settings.default_rho,
+            )
+        assert self._qp is not None
+        self._qp.solve()
+        status = self._qp.results.info.status
+        nu = np.array(self._qp.results.x, dtype=float)
+        if status != proxsuite.proxqp.PROXQP_SOLVED or nu.shape != (N_V,) or not np.all(np.isfinite(nu)):
+            self.reset()
+            raise SolverError(f"velocity QP not solved (status {status}); the controller should hold this tick")
+        return np.clip(nu, problem.lb, problem.ub)

@@ -1,0 +1,201 @@
+"""The reactive velocity QP: closed form, limits, warm start and input checks."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from hclm_lerobot.errors import ConfigError, GeometryError, SolverError
+from hclm_lerobot.sim.arx5_params import Q_LOWER, Q_NOMINAL, Q_UPPER, QD_LIMIT
+from hclm_lerobot.wbc.qp import (
+    Bounds,
+    Constraint,
+    Task,
+    VelocityQP,
+    VelocityQPConfig,
+    base_velocity_task,
+    build_qp,
+    heading_velocity_constraint,
+    posture_task,
+    velocity_bounds,
+)
+
+CFG = VelocityQPConfig()
+FREE = Bounds(np.full(12, -np.inf), np.full(12, np.inf))
+
+
+def _random_tasks(rng: np.random.Generator, scale: float) -> list[Task]:
+    q = rng.uniform(Q_LOWER, Q_UPPER)
+    return [
+        Task("ee", rng.normal(size=(6, 12)), scale * rng.normal(size=6), float(rng.uniform(0.5, 2.0))),
+        base_velocity_task(scale * rng.normal(size=6), float(rng.uniform(0.01, 1.0))),
+        posture_task(q, Q_NOMINAL, 2.0, float(rng.uniform(0.0, 0.1))),
+    ]
+
+
+def _damped_least_squares(tasks: list[Task], damping: float) -> np.ndarray:
+    """Independent closed form of ``min ½Σ w‖Jν − e‖² + λ‖ν‖²``: ``(Σ wJᵀJ + 2λI)⁻¹ Σ wJᵀe``."""
+    J = np.vstack([math.sqrt(t.weight) * t.J for t in tasks])
+    e = np.concatenate([math.sqrt(t.weight) * t.target_velocity for t in tasks])
+    return np.linalg.solve(J.T @ J + 2 * damping * np.eye(12), J.T @ e)
+
+
+def test_fulfilled_tasks_give_zero_velocity() -> None:
+    """Invariant: velocity is zero when every task is already fulfilled (zero targets)."""
+    rng = np.random.default_rng(1)
+    tasks = [Task("ee", rng.normal(size=(6, 12)), np.zeros(6), 1.0), posture_task(Q_NOMINAL, Q_NOMINAL, 2.0, 0.1)]
+    problem = build_qp(tasks, velocity_bounds(Q_NOMINAL, CFG), CFG, [heading_velocity_constraint(0.7, CFG)])
+    np.testing.assert_allclose(VelocityQP(CFG).solve(problem), np.zeros(12), atol=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_inactive_bounds_give_damped_least_squares(seed: int) -> None:
+    """Invariant: without active limits, ν = (Σ w JᵀJ + 2λI)⁻¹ Σ w Jᵀe (λ = cfg.damping) to 1e-6."""
+    rng = np.random.default_rng(seed)
+    tasks = _random_tasks(rng, 0.05)
+    cfg = VelocityQPConfig(damping=float(rng.uniform(1e-4, 1e-1)))
+    nu = VelocityQP(cfg).solve(build_qp(tasks, FREE, cfg))
+    np.testing.assert_allclose(nu, _damped_least_squares(tasks, cfg.damping), atol=1e-6)
+
+
+def test_bounds_are_never_violated() -> None:
+    """Invariant: lb <= ν <= ub and the heading-frame speed rows hold (1e-6), over 200 random problems.
+
+    Targets are large so that limits are active; ``q`` is drawn slightly beyond the joint range.
+    """
+    solver = VelocityQP(CFG)
+    n_active = 0
+    for seed in range(200):
+        rng = np.random.default_rng(1000 + seed)
+        q = rng.uniform(Q_LOWER - 0.02, Q_UPPER + 0.02)
+        yaw = float(rng.uniform(-np.pi, np.pi))
+        bounds = velocity_bounds(q, CFG)
+        assert np.all(bounds.lower <= bounds.upper)
+        heading = heading_velocity_constraint(yaw, CFG)
+        nu = solver.solve(build_qp(_random_tasks(rng, 5.0), bounds, CFG, [heading]))
+        assert np.all(nu >= bounds.lower - 1e-6) and np.all(nu <= bounds.upper + 1e-6)
+        rows = heading.C @ nu
+        assert np.all(rows >= heading.lower - 1e-6) and np.all(rows <= heading.upper + 1e-6)
+        n_active += int(np.any(np.isclose(nu, bounds.upper) | np.isclose(nu, bounds.lower)))
+    assert n_active > 100  # the limits were actually exercised
+
+
+def test_joint_limit_bounds_formula() -> None:
+    """Invariant: arm bounds are clip((q_lim − q)/Δt, ±q̇_max), lower <= upper, even for q out of range."""
+    cfg = VelocityQPConfig(dt_s=0.01)
+    q = np.array([0.0, -0.01, 3.2, 1.0, 1.6, -1.6])  # joint 2 below, joint 3 above its range
+    b = velocity_bounds(q, cfg)
+    expect_lo = np.maximum((Q_LOWER - q) / 0.01, -QD_LIMIT)
+    expect_hi = np.minimum((Q_UPPER - q) / 0.01, QD_LIMIT)
+    expect_lo, expect_hi = np.minimum(expect_lo, QD_LIMIT), np.maximum(expect_hi, -QD_LIMIT)
+    np.testing.assert_allclose(b.lower[6:], expect_lo)
+    np.testing.assert_allclose(b.upper[6:], expect_hi)
+    assert np.all(b.lower <= b.upper)
+    assert b.lower[7] > 0 and b.upper[8] < 0  # out-of-range joints are pushed back
+    np.testing.assert_allclose(b.upper[:6], CFG.velocity_limit[:6])
+    # an arm tick inside the box keeps an in-range joint inside its range
+    nu = np.clip(np.full(12, 1e3), b.lower, b.upper)
+    q_next = q + cfg.dt_s * nu[6:]
+    inside = (q >= Q_LOWER) & (q <= Q_UPPER)
+    assert np.all(q_next[inside] <= Q_UPPER[inside] + 1e-12)
+
+
+def test_heading_limits_turn_with_the_robot() -> None:
+    """Invariant: rotating the base yaw and the base target by ψ rotates the planar solution by ψ."""
+    target = np.array([2.0, 1.0, 0.0, 0.0, 0.0, 0.0])  # beyond the 0.6/0.4 m/s rectangle
+    solver = VelocityQP(CFG)
+
+    def planar(yaw: float) -> np.ndarray:
+        c, s = math.cos(yaw), math.sin(yaw)
+        rot = np.array([[c, -s], [s, c]])
+        t = target.copy()
+        t[:2] = rot @ target[:2]
+        problem = build_qp([base_velocity_task(t, 1.0)], velocity_bounds(Q_NOMINAL, CFG), CFG,
+                           [heading_velocity_constraint(yaw, CFG)])
+        return rot.T @ solver.solve(problem)[:2]
+
+    ref = planar(0.0)
+    np.testing.assert_allclose(ref, [0.6, 0.4], atol=1e-6)
+    for yaw in (0.4, 1.3, -2.5):
+        np.testing.assert_allclose(planar(yaw), ref, atol=1e-6)
+
+
+def test_warm_start_equals_cold_solve() -> None:
+    """Invariant: a warm-started sequence of slowly changing problems gives the cold solutions."""
+    rng = np.random.default_rng(7)
+    warm = VelocityQP(CFG)
+    J = rng.normal(size=(6, 12))
+    e = 3.0 * rng.normal(size=6)
+    q = Q_NOMINAL.copy()
+    for k in range(30):
+        J = J + 0.01 * rng.normal(size=J.shape)
+        tasks = [Task("ee", J, e * math.cos(0.1 * k), 1.0), posture_task(q, Q_NOMINAL, 2.0, 0.05)]
+        problem = build_qp(tasks, velocity_bounds(q, CFG), CFG, [heading_velocity_constraint(0.1 * k, CFG)])
+        nu_warm = warm.solve(problem)
+        nu_cold = VelocityQP(CFG).solve(problem)
+        np.testing.assert_allclose(nu_warm, nu_cold, atol=1e-6)
+        q = q + CFG.dt_s * nu_warm[6:]
+
+
+def test_dimension_mismatch_raises() -> None:
+    """Invariant: a task whose J is not (k, 12), or whose target is not (k,), is rejected."""
+    with pytest.raises(GeometryError, match="J has shape"):
+        build_qp([Task("ee", np.zeros((6, 11)), np.zeros(6), 1.0)], FREE, CFG)
+    with pytest.raises(GeometryError, match="target_velocity"):
+        build_qp([Task("ee", np.zeros((6, 12)), np.zeros(5), 1.0)], FREE, CFG)
+    with pytest.raises(GeometryError):
+        build_qp([], Bounds(np.zeros(11), np.zeros(11)), CFG)
+    with pytest.raises(GeometryError):
+        build_qp([], FREE, CFG, [Constraint(np.zeros((2, 12)), np.zeros(3), np.zeros(3))])
+    with pytest.raises(GeometryError):
+        velocity_bounds(np.zeros(5), CFG)
+
+
+def test_non_finite_inputs_raise() -> None:
+    """Invariant: NaN/inf in J, targets, weights, bounds or q is rejected before solving."""
+    J = np.eye(6, 12)
+    bad_J = J.copy()
+    bad_J[0, 0] = np.nan
+    with pytest.raises(GeometryError):
+        build_qp([Task("ee", bad_J, np.zeros(6), 1.0)], FREE, CFG)
+    with pytest.raises(GeometryError):
+        build_qp([Task("ee", J, np.array([0, 0, np.inf, 0, 0, 0]), 1.0)], FREE, CFG)
+    with pytest.raises(GeometryError):
+        build_qp([Task("ee", J, np.zeros(6), float("nan"))], FREE, CFG)
+    with pytest.raises(GeometryError):
+        build_qp([], Bounds(np.full(12, np.nan), np.zeros(12)), CFG)
+    with pytest.raises(GeometryError):
+        velocity_bounds(np.array([0.0, np.nan, 0, 0, 0, 0]), CFG)
+    with pytest.raises(GeometryError):
+        heading_velocity_constraint(float("inf"), CFG)
+    with pytest.raises(GeometryError, match="lower > upper"):
+        build_qp([], Bounds(np.ones(12), np.zeros(12)), CFG)
+
+
+def test_infeasible_problem_raises_solver_error() -> None:
+    """Invariant: contradictory limits raise SolverError, and the solver recovers on the next problem."""
+    solver = VelocityQP(CFG)
+    row = Constraint(np.eye(1, 12), np.array([1.0]), np.array([2.0]))  # v_x >= 1 but the box says v_x <= 0.72
+    problem = build_qp([base_velocity_task(np.zeros(6), 1.0)], velocity_bounds(Q_NOMINAL, CFG), CFG, [row])
+    with pytest.raises(SolverError):
+        solver.solve(problem)
+    ok = build_qp([base_velocity_task(np.full(6, 0.05), 1.0)], velocity_bounds(Q_NOMINAL, CFG), CFG)
+    np.testing.assert_allclose(solver.solve(ok)[:6], np.full(6, 0.05 / (1 + 2 * CFG.damping)), atol=1e-6)
+
+
+def test_config_validation() -> None:
+    """Invariant: non-positive damping, tick or limits and inverted joint ranges are ConfigErrors."""
+    with pytest.raises(ConfigError, match="damping"):
+        VelocityQPConfig(damping=0.0)
+    with pytest.raises(ConfigError, match="dt_s"):
+        VelocityQPConfig(dt_s=-0.01)
+    with pytest.raises(ConfigError):
+        VelocityQPConfig(base_linear_speed_limit_m_s=(0.6, 0.0, 0.1))
+    with pytest.raises(ConfigError):
+        VelocityQPConfig(arm_velocity_limit_rad_s=(1.0,) * 5)
+    with pytest.raises(ConfigError):
+        VelocityQPConfig(q_lower_rad=tuple(Q_UPPER), q_upper_rad=tuple(Q_LOWER))
+    np.testing.assert_allclose(CFG.velocity_limit[6:], QD_LIMIT)
+    np.testing.assert_allclose(CFG.velocity_limit[2:6], [0.1, 0.3, 0.3, 1.0])
