@@ -14,6 +14,7 @@ from hclm_lerobot.wbc.qp import (
     Constraint,
     Task,
     VelocityQP,
+    VelocityLimits,
     VelocityQPConfig,
     base_velocity_task,
     build_qp,
@@ -94,7 +95,7 @@ def test_joint_limit_bounds_formula() -> None:
     np.testing.assert_allclose(b.upper[6:], expect_hi)
     assert np.all(b.lower <= b.upper)
     assert b.lower[7] > 0 and b.upper[8] < 0  # out-of-range joints are pushed back
-    np.testing.assert_allclose(b.upper[:6], CFG.velocity_limit[:6])
+    np.testing.assert_allclose(b.upper[:6], CFG.limits.velocity_limit[:6])
     # an arm tick inside the box keeps an in-range joint inside its range
     nu = np.clip(np.full(12, 1e3), b.lower, b.upper)
     q_next = q + cfg.dt_s * nu[6:]
@@ -191,11 +192,14 @@ def test_config_validation() -> None:
         VelocityQPConfig(damping=0.0)
     with pytest.raises(ConfigError, match="dt_s"):
         VelocityQPConfig(dt_s=-0.01)
+    with pytest.raises(ConfigError, match="max_iter"):
+        VelocityQPConfig(max_iter=0)
     with pytest.raises(ConfigError):
-        VelocityQPConfig(base_linear_speed_limit_m_s=(0.6, 0.0, 0.1))
+        VelocityLimits(base_linear_speed_limit_m_s=(0.6, 0.0, 0.1))
     with pytest.raises(ConfigError):
-        VelocityQPConfig(arm_velocity_limit_rad_s=(1.0,) * 5)
+        VelocityLimits(arm_velocity_limit_rad_s=(1.0,) * 5)
     with pytest.raises(ConfigError):
-        VelocityQPConfig(q_lower_rad=tuple(Q_UPPER), q_upper_rad=tuple(Q_LOWER))
-    np.testing.assert_allclose(CFG.velocity_limit[6:], QD_LIMIT)
-    np.testing.assert_allclose(CFG.velocity_limit[2:6], [0.1, 0.3, 0.3, 1.0])
+        VelocityLimits(q_lower_rad=tuple(Q_UPPER), q_upper_rad=tuple(Q_LOWER))
+    limit = CFG.limits.velocity_limit
+    np.testing.assert_allclose(limit[6:], QD_LIMIT)
+    np.testing.assert_allclose(limit[:6], [math.hypot(0.6, 0.4), math.hypot(0.6, 0.4), 0.1, 0.3, 0.3, 1.0])

@@ -80,7 +80,7 @@ def lowpass_trajectory(x, cfg: LowPassConfig) -> np.ndarray:
     n = a.shape[0]
     if n == 1:
         return a.copy()
-    return scipy.signal.sosfiltfilt(cfg.sos, a, axis=0, padtype="odd", padlen=min(cfg.padlen, n - 1))
+    return scipy.signal.sosfiltfilt(np.array(cfg.sos), a, axis=0, padtype="odd", padlen=min(cfg.padlen, n - 1))
 
 
 def lowpass_pose_trajectory(pos, quat, cfg: LowPassConfig) -> tuple[np.ndarray, np.ndarray]:

@@ -228,10 +228,11 @@ def quat_from_axis_angle(axis, angle_rad) -> np.ndarray:
     norm = np.linalg.norm(ax, axis=-1, keepdims=True)
     if np.any(norm < 1e-12):
         raise GeometryError("axis must be non-zero (|axis| < 1e-12)")
-    _broadcast_lead(ax.shape[:-1], ang.shape, what="quat_from_axis_angle")
-    n = ax / norm
+    lead = _broadcast_lead(ax.shape[:-1], ang.shape, what="quat_from_axis_angle")
     half = 0.5 * ang[..., None]
-    return np.concatenate(np.broadcast_arrays(np.cos(half), np.sin(half) * n), axis=-1)
+    w = np.broadcast_to(np.cos(half), lead + (1,))
+    v = np.broadcast_to(np.sin(half) * (ax / norm), lead + (3,))
+    return np.concatenate([w, v], axis=-1)
 
 
 def quat_from_rotvec(rv) -> np.ndarray:
@@ -299,7 +300,7 @@ def slerp(q0, q1, t) -> np.ndarray:
     """Spherical interpolation ``q(t) = q0 ⊗ exp(t · log(q0* ⊗ q1))`` along the shortest arc.
 
     q0, q1: unit quaternions (..., 4); t: (...) broadcast with their leading dims (values
-    outside [0, 1] extrapolate). ``q(0) = q0`` exactly; ``q(1) = ±q1`` (same rotation; the sign
+    outside [0, 1] extrapolate). ``q(0) = q0``; ``q(1) = ±q1`` (same rotation; the sign
     of ``q0`` is kept, so a sweep over t is sign-continuous).
     """
     a = check_quat(q0, name="q0")

@@ -30,7 +30,13 @@ LEG_DEFAULT_POSE = (0.0, 0.8, -1.5)
 # Geom groups drawn by the wrist cameras (low poly: no Go2 meshes) and the third-person view.
 WRIST_GEOMGROUP = (1, 1, 0, 1, 0, 0)
 THIRD_PERSON_GEOMGROUP = (1, 1, 1, 0, 0, 0)
-MAX_ABS_QVEL = 200.0  # [rad/s or m/s] beyond this the simulation is considered blown up
+MAX_ABS_QVEL = 200.0
+_INSTABILITY_WARNINGS = (
+    mujoco.mjtWarning.mjWARN_BADQPOS,
+    mujoco.mjtWarning.mjWARN_BADQVEL,
+    mujoco.mjtWarning.mjWARN_BADQACC,
+    mujoco.mjtWarning.mjWARN_BADCTRL,
+)  # [rad/s or m/s] beyond this the simulation is considered blown up
 
 
 @dataclass(frozen=True)
@@ -239,12 +245,15 @@ class DualRobotScene:
         """
         n = self.config.substeps_per_tick if n_physics_steps is None else int(n_physics_steps)
         m, d = self.model, self.data
+        bad_before = sum(int(d.warning[w].number) for w in _INSTABILITY_WARNINGS)
         for _ in range(n):
             for fn in self._substep_callbacks:
                 fn()
             mujoco.mj_step(m, d)
         self.time_s += n * self.config.physics_dt_s
-        if not np.all(np.isfinite(d.qpos)) or np.max(np.abs(d.qvel)) > MAX_ABS_QVEL:
+        bad_after = sum(int(d.warning[w].number) for w in _INSTABILITY_WARNINGS)
+        # MuJoCo resets the state itself when it meets NaN: its warning counters tell.
+        if bad_after > bad_before or not np.all(np.isfinite(d.qpos)) or np.max(np.abs(d.qvel)) > MAX_ABS_QVEL:
             raise SimulationError(
                 f"simulation blew up at t={self.time_s:.3f} s (non-finite or |qvel| > {MAX_ABS_QVEL}); "
                 "check the actions and the physics time step"

@@ -104,29 +104,22 @@ def _positive_tuple(name: str, value: tuple[float, ...], size: int) -> None:
 
 
 @dataclass(frozen=True)
-class VelocityQPConfig:
-    """Settings of :class:`VelocityQP` and of the bound helpers.
+class VelocityLimits:
+    """Velocity and joint-position limits shared by the QP and the MPC (one source of truth).
 
-    ``damping`` is λ in ``λ‖ν‖²``; ``dt_s`` [s] the tick over which joint-position limits are
-    turned into velocity bounds (the WBC period, 10 ms). Limits default to the Go2 figures above
-    and the ARX5 table (:data:`hclm_lerobot.sim.arx5_params.QD_LIMIT`, ``Q_LOWER``/``Q_UPPER``).
+    Defaults: the Go2 figures above and the ARX5 table
+    (:data:`hclm_lerobot.sim.arx5_params.QD_LIMIT`, ``Q_LOWER``/``Q_UPPER``). Base linear limits
+    are heading-frame forward/lateral and world vertical [m/s]; angular ones world roll-axis,
+    pitch-axis and yaw rates [rad/s] (the MPC applies them to Euler rates).
     """
 
-    damping: float = 1e-4
-    dt_s: float = 0.01
     base_linear_speed_limit_m_s: tuple[float, float, float] = BASE_LINEAR_SPEED_LIMIT_M_S
     base_angular_rate_limit_rad_s: tuple[float, float, float] = BASE_ANGULAR_RATE_LIMIT_RAD_S
     arm_velocity_limit_rad_s: tuple[float, ...] = field(default_factory=lambda: tuple(QD_LIMIT.tolist()))
     q_lower_rad: tuple[float, ...] = field(default_factory=lambda: tuple(Q_LOWER.tolist()))
     q_upper_rad: tuple[float, ...] = field(default_factory=lambda: tuple(Q_UPPER.tolist()))
-    eps_abs: float = 1e-9
-    max_iter: int = 1000
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.damping) and self.damping > 0):
-            raise ConfigError(f"{self.damping=} must be finite and > 0 (it makes H positive definite)")
-        if not (math.isfinite(self.dt_s) and self.dt_s > 0):
-            raise ConfigError(f"{self.dt_s=} must be finite and > 0")
         _positive_tuple("base_linear_speed_limit_m_s", self.base_linear_speed_limit_m_s, 3)
         _positive_tuple("base_angular_rate_limit_rad_s", self.base_angular_rate_limit_rad_s, 3)
         _positive_tuple("arm_velocity_limit_rad_s", self.arm_velocity_limit_rad_s, N_ARM)
@@ -135,10 +128,6 @@ class VelocityQPConfig:
             raise ConfigError(f"{self.q_lower_rad=} and {self.q_upper_rad=} must be {N_ARM} finite values each")
         if np.any(lo > hi):
             raise ConfigError(f"{self.q_lower_rad=} must be <= {self.q_upper_rad=} element-wise")
-        if not (math.isfinite(self.eps_abs) and self.eps_abs > 0):
-            raise ConfigError(f"{self.eps_abs=} must be finite and > 0")
-        if self.max_iter < 1:
-            raise ConfigError(f"{self.max_iter=} must be >= 1")
 
     @property
     def velocity_limit(self) -> np.ndarray:
@@ -153,6 +142,44 @@ class VelocityQPConfig:
             [v_xy, v_xy, v_z, *self.base_angular_rate_limit_rad_s, *self.arm_velocity_limit_rad_s], dtype=float
         )
 
+    @property
+    def q_lower(self) -> np.ndarray:
+        """Arm joint lower limits (6,) [rad]."""
+        return np.asarray(self.q_lower_rad, dtype=float)
+
+    @property
+    def q_upper(self) -> np.ndarray:
+        """Arm joint upper limits (6,) [rad]."""
+        return np.asarray(self.q_upper_rad, dtype=float)
+
+
+@dataclass(frozen=True)
+class VelocityQPConfig:
+    """Settings of :class:`VelocityQP` and of the bound helpers.
+
+    ``damping`` is λ in ``λ‖ν‖²``; ``dt_s`` [s] the tick over which joint-position limits are
+    turned into velocity bounds (the WBC period, 10 ms); ``limits`` the velocity/joint limits;
+    ``eps_abs`` and ``max_iter`` proxsuite's absolute tolerance and iteration cap.
+    """
+
+    damping: float = 1e-4
+    dt_s: float = 0.01
+    limits: VelocityLimits = field(default_factory=VelocityLimits)
+    eps_abs: float = 1e-9
+    max_iter: int = 200
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.damping) and self.damping > 0):
+            raise ConfigError(f"{self.damping=} must be finite and > 0 (it makes H positive definite)")
+        if not (math.isfinite(self.dt_s) and self.dt_s > 0):
+            raise ConfigError(f"{self.dt_s=} must be finite and > 0")
+        if not isinstance(self.limits, VelocityLimits):
+            raise ConfigError(f"{self.limits=} must be a VelocityLimits")
+        if not (math.isfinite(self.eps_abs) and self.eps_abs > 0):
+            raise ConfigError(f"{self.eps_abs=} must be finite and > 0")
+        if self.max_iter < 1:
+            raise ConfigError(f"{self.max_iter=} must be >= 1")
+
 
 def _finite_vector(name: str, value: np.ndarray, size: int) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
@@ -166,14 +193,14 @@ def _finite_vector(name: str, value: np.ndarray, size: int) -> np.ndarray:
 def velocity_bounds(q: np.ndarray, cfg: VelocityQPConfig) -> Bounds:
     """Velocity box ∩ joint-position limits over one tick (module doc), always ``lower <= upper``.
 
-    ``q`` (6,) [rad] the current arm joints. Base entries are ``±cfg.velocity_limit``.
+    ``q`` (6,) [rad] the current arm joints. Base entries are ``±cfg.limits.velocity_limit``.
     """
     q = _finite_vector("q", q, N_ARM)
-    limit = cfg.velocity_limit
+    limit = cfg.limits.velocity_limit
     lower, upper = -limit.copy(), limit.copy()
     qd_max = limit[6:]
-    lower[6:] = np.clip((np.asarray(cfg.q_lower_rad) - q) / cfg.dt_s, -qd_max, qd_max)
-    upper[6:] = np.clip((np.asarray(cfg.q_upper_rad) - q) / cfg.dt_s, -qd_max, qd_max)
+    lower[6:] = np.clip((cfg.limits.q_lower - q) / cfg.dt_s, -qd_max, qd_max)
+    upper[6:] = np.clip((cfg.limits.q_upper - q) / cfg.dt_s, -qd_max, qd_max)
     return Bounds(lower, upper)
 
 
@@ -185,7 +212,7 @@ def heading_velocity_constraint(yaw_rad: float, cfg: VelocityQPConfig) -> Constr
     C = np.zeros((2, N_V))
     C[0, :2] = (c, s)  # forward component
     C[1, :2] = (-s, c)  # lateral component
-    v = np.asarray(cfg.base_linear_speed_limit_m_s[:2], dtype=float)
+    v = np.asarray(cfg.limits.base_linear_speed_limit_m_s[:2], dtype=float)
     return Constraint(C, -v, v.copy())
 
 
@@ -286,6 +313,13 @@ class VelocityQP:
         qp.settings.eps_rel = 0.0
         qp.settings.max_iter = self.cfg.max_iter
         qp.settings.verbose = False
+        # proxsuite 0.8's infeasibility test flags feasible problems (seen on ~3% of random
+        # velocity QPs) and misses real infeasibility; it is switched off: an infeasible problem
+        # runs into max_iter and is reported as not solved.
+        qp.settings.eps_primal_inf = 0.0
+        qp.settings.eps_dual_inf = 0.0
+        # Stop on the duality gap too: primal/dual residuals alone stop ~1e-4 short of the
+        # optimum when bounds are active.
         qp.settings.check_duality_gap = True
         qp.settings.eps_duality_gap_abs = self.cfg.eps_abs
         qp.settings.eps_duality_gap_rel = 0.0

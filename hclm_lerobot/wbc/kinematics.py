@@ -1,0 +1,67 @@
+"""Per-robot kinematic model (PlaCo on the generated URDF, floating base).
+
+Generalised velocity used by the whole WBC: ``ν = [v_b, ω_b, q̇_arm]`` (12), with ``v_b`` the
+world-frame linear velocity of the trunk origin and ``ω_b`` the world-frame angular velocity.
+The end-effector twist ``[v_ee; ω_ee]`` (world frame, at the EE origin) is ``J(q) ν``.
+
+PlaCo (Pinocchio) parameterises the free flyer by body-frame velocities ``(v_local, ω_local)``;
+with ``R = R_w_b``, ``v_local = Rᵀ v_b`` and ``ω_local = Rᵀ ω_b``, so
+``J = J_pin,LWA · blkdiag(Rᵀ, Rᵀ, I)``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import placo
+
+from hclm_lerobot.errors import GeometryError
+from hclm_lerobot.geometry import check_quat, matrix_to_quat, pose_to_matrix
+from hclm_lerobot.sim import arx5_params as arx
+from hclm_lerobot.sim.urdf import EE_FRAME, arm_urdf_path
+
+NV = 6 + arx.N_ARM
+
+
+class EEPose(NamedTuple):
+    pos: np.ndarray  # (3,) world [m]
+    quat: np.ndarray  # (4,) world (w, x, y, z)
+    rot: np.ndarray  # (3, 3) R_w_ee
+
+
+class RobotKinematics:
+    """EE pose and Jacobian of one Go2+ARX5 from its trunk pose and arm angles."""
+
+    def __init__(self) -> None:
+        self._robot = placo.RobotWrapper(str(arm_urdf_path()))
+        self._rot_base = np.eye(3)
+        self._arm_names = arx.ARM_JOINT_NAMES
+
+    def update(self, base_pos: np.ndarray, base_quat: np.ndarray, q_arm: np.ndarray) -> None:
+        """Set the configuration: trunk position [m], trunk quaternion (w, x, y, z), arm [rad]."""
+        base_pos = np.asarray(base_pos, dtype=float)
+        q_arm = np.asarray(q_arm, dtype=float)
+        if base_pos.shape != (3,) or q_arm.shape != (arx.N_ARM,):
+            raise GeometryError(f"need base_pos (3,) and q_arm ({arx.N_ARM},), got {base_pos.shape}, {q_arm.shape}")
+        if not (np.all(np.isfinite(base_pos)) and np.all(np.isfinite(q_arm))):
+            raise GeometryError("kinematics input must be finite")
+        quat = check_quat(base_quat)
+        t = pose_to_matrix(base_pos, quat)
+        self._rot_base = t[:3, :3]
+        self._robot.set_T_world_fbase(t)
+        for name, value in zip(self._arm_names, q_arm, strict=True):
+            self._robot.set_joint(name, float(value))
+        self._robot.update_kinematics()
+
+    def ee_pose(self) -> EEPose:
+        t = self._robot.get_T_world_frame(EE_FRAME)
+        return EEPose(t[:3, 3].copy(), matrix_to_quat(t[:3, :3]), t[:3, :3].copy())
+
+    def ee_jacobian(self) -> np.ndarray:
+        """``J`` (6, 12): EE twist [v; ω] (world) per ``ν = [v_b, ω_b, q̇]`` (world, world, joint)."""
+        j = np.array(self._robot.frame_jacobian(EE_FRAME, "local_world_aligned"))
+        rt = self._rot_base.T
+        j[:, 0:3] = j[:, 0:3] @ rt
+        j[:, 3:6] = j[:, 3:6] @ rt
+        return j

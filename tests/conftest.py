@@ -1,0 +1,7 @@
+"""Shared fixtures. Rendering runs offscreen on the CPU (EGL / llvmpipe); nothing is downloaded."""
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("HF_DATASETS_OFFLINE", "1")

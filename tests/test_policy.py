@@ -1,0 +1,376 @@
+"""The HCLM diffusion policy: registration, config validation, training, valid actions, round trips.
+
+Everything runs on a tiny synthetic dual-frame dataset (2 episodes x 30 frames, 32x32 images)
+with a small U-Net, so the file stays well under a minute on two CPU cores.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from lerobot.configs import FeatureType, PolicyFeature, PreTrainedConfig
+from lerobot.datasets import LeRobotDataset, LeRobotDatasetMetadata
+from lerobot.datasets.factory import resolve_delta_timestamps
+from lerobot.lerobot_types import TransitionKey
+from lerobot.policies import get_policy_class, make_policy, make_pre_post_processors
+from lerobot.processor.converters import batch_to_transition
+
+from hclm_lerobot.datasets import schema
+from hclm_lerobot.errors import ConfigError, DatasetError
+from hclm_lerobot.policies.hclm_diffusion import (
+    HCLMDiffusionConfig,
+    HCLMSelectFrameProcessorStep,
+)
+from hclm_lerobot.policies.hclm_diffusion.modeling_hclm_diffusion import HCLMDiffusionPolicy
+from hclm_lerobot.policies.hclm_diffusion.processor_hclm_diffusion import (
+    binarize_grippers,
+    normalize_quaternions,
+)
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+FPS = 20
+EPISODE_LEN = 30
+IMAGE_HW = (32, 32)
+ENV_DIM = 7  # one object: pos (3) + quat (4)
+
+# Small everything: two U-Net stages of 32/64 channels, 8 keypoints, no crop at 32x32.
+TINY = dict(
+    device="cpu",
+    down_dims=(32, 64),
+    diffusion_step_embed_dim=16,
+    spatial_softmax_num_keypoints=8,
+    crop_shape=None,
+    num_inference_steps=5,
+)
+
+
+# --- A dual-frame synthetic dataset whose world copies are computed with scipy ------------------
+def _synthetic_episode(rng: np.random.Generator) -> list[dict]:
+    """One episode: both EEs move at constant velocity and spin about z; grippers close halfway;
+    action(k) = state(k + 1). World copies: p_W = R p + t, q_W = q_ref q (scipy, independently)."""
+    rot_ref = Rotation.random(random_state=rng)
+    t_ref = rng.uniform(-2.0, 2.0, size=3)
+    T_world_ref = np.eye(4)
+    T_world_ref[:3, :3] = rot_ref.as_matrix()
+    T_world_ref[:3, 3] = t_ref
+
+    dt = 1.0 / FPS
+    p0 = rng.uniform(-0.5, 0.5, size=(2, 3))
+    vel = rng.uniform(-0.2, 0.2, size=(2, 3))  # [m/s]
+    rot0 = Rotation.random(2, random_state=rng)
+    omega = rng.uniform(-0.5, 0.5, size=2)  # [rad/s]
+    obj_pos = rng.uniform(-1.0, 1.0, size=3)
+    obj_rot = Rotation.random(random_state=rng)
+
+    def pose(k: int, world: bool):
+        pos = p0 + vel * k * dt
+        rots = [Rotation.from_rotvec([0.0, 0.0, omega[r] * k * dt]) * rot0[r] for r in range(2)]
+        grip = np.array([float(k >= EPISODE_LEN // 2), float(k < EPISODE_LEN // 2)])
+        if world:
+            pos = pos @ rot_ref.as_matrix().T + t_ref
+            rots = [rot_ref * r for r in rots]
+        quat = np.stack([r.as_quat(scalar_first=True) for r in rots])
+        return schema.state_vector(pos, quat, grip)
+
+    def env(world: bool):
+        pos, rot = obj_pos, obj_rot
+        if world:
+            pos, rot = rot_ref.apply(obj_pos) + t_ref, rot_ref * obj_rot
+        return np.concatenate([pos, rot.as_quat(scalar_first=True)]).astype(np.float32)
+
+    base_pose = np.concatenate(
+        [t_ref, rot_ref.as_quat(scalar_first=True), t_ref + [1.0, 0.0, 0.0], rot_ref.as_quat(scalar_first=True)]
+    ).astype(np.float32)
+    frames = []
+    for k in range(EPISODE_LEN):
+        nxt = min(k + 1, EPISODE_LEN - 1)
+        frame = {
+            key: np.full((*IMAGE_HW, 3), 8 * k + 40 * i, dtype=np.uint8)
+            for i, key in enumerate(schema.IMAGE_KEYS)
+        }
+        frame.update(
+            {
+                schema.OBS_STATE: pose(k, world=False),
+                schema.ACTION: pose(nxt, world=False),
+                schema.OBS_STATE_WORLD: pose(k, world=True),
+                schema.ACTION_WORLD: pose(nxt, world=True),
+                schema.OBS_BASE_POSE_WORLD: base_pose,
+                schema.OBS_T_WORLD_REF: T_world_ref.astype(np.float32).ravel(),
+                schema.OBS_ENV_STATE: env(world=False),
+                schema.OBS_ENV_STATE_WORLD: env(world=True),
+                "task": "handover",
+            }
+        )
+        frames.append(frame)
+    return frames
+
+
+@pytest.fixture(scope="module")
+def dataset_root(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("hclm_ds") / "ds"
+    features = schema.dual_robot_features(image_hw=IMAGE_HW, use_videos=False, env_state_dim=ENV_DIM)
+    ds = LeRobotDataset.create("local/hclm_tiny", fps=FPS, features=features, root=root, use_videos=False)
+    rng = np.random.default_rng(0)
+    for _ in range(2):
+        for frame in _synthetic_episode(rng):
+            ds.add_frame(frame)
+        ds.save_episode()
+    ds.finalize()
+    return root
+
+
+@pytest.fixture(scope="module")
+def meta(dataset_root) -> LeRobotDatasetMetadata:
+    return LeRobotDatasetMetadata("local/hclm_tiny", root=dataset_root)
+
+
+def _policy_and_processors(meta, **overrides):
+    cfg = HCLMDiffusionConfig(**{**TINY, **overrides})
+    policy = make_policy(cfg, ds_meta=meta)
+    pre, post = make_pre_post_processors(cfg, dataset_stats=meta.stats)
+    return cfg, policy, pre, post
+
+
+def _full_batch(cfg, dataset_root, meta, extra_delta_keys=()) -> dict:
+    delta = resolve_delta_timestamps(cfg, meta)
+    for key in extra_delta_keys:
+        delta[key] = delta[schema.ACTION]
+    ds = LeRobotDataset("local/hclm_tiny", root=dataset_root, delta_timestamps=delta)
+    return next(iter(torch.utils.data.DataLoader(ds, batch_size=len(ds), shuffle=False)))
+
+
+def _train(policy, pre, batch, steps: int, lr: float = 1e-3) -> list[float]:
+    torch.manual_seed(0)
+    opt = torch.optim.Adam(policy.parameters(), lr=lr)
+    policy.train()
+    losses = []
+    for _ in range(steps):
+        loss, _ = policy.forward(pre(dict(batch)))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    policy.eval()
+    return losses
+
+
+def _current_observation(batch: dict, i: int) -> dict:
+    """Sample i's latest observation as a robot would send it: no batch, no history axis."""
+    return {
+        k: v[i, -1] for k, v in batch.items() if k.startswith("observation.") and not k.endswith("_is_pad")
+    }
+
+
+def _assert_valid_actions(action: torch.Tensor) -> None:
+    for sl in schema.QUAT_SLICES:
+        q = action[..., sl]
+        torch.testing.assert_close(torch.linalg.vector_norm(q, dim=-1), torch.ones(q.shape[:-1]))
+        assert bool((q[..., 0] >= 0).all())
+    grip = action[..., list(schema.GRIPPER_INDICES)]
+    assert bool(((grip == 0) | (grip == 1)).all())
+
+
+# --- Registration and config ---------------------------------------------------------------------
+def test_registered_and_found_by_naming_convention():
+    """LeRobot resolves type "hclm_diffusion" to our config, policy and processor factory."""
+    assert PreTrainedConfig.get_choice_class("hclm_diffusion") is HCLMDiffusionConfig
+    assert get_policy_class("hclm_diffusion") is HCLMDiffusionPolicy
+    cfg = HCLMDiffusionConfig(device="cpu")
+    assert cfg.type == "hclm_diffusion"
+    assert cfg.noise_scheduler_type == "DDIM" and cfg.num_inference_steps == 10
+    assert cfg.pretrained_backbone_weights is None and cfg.use_group_norm
+    assert cfg.drop_n_last_frames == cfg.horizon - cfg.n_action_steps - cfg.n_obs_steps + 1
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"frame": "world"},
+        {"n_action_steps": 20},  # > horizon
+        {"n_obs_steps": 10},  # n_action_steps > horizon - n_obs_steps + 1
+        {"horizon": 18},  # not a multiple of 2 ** len(down_dims) (DiffusionConfig's own check)
+        {"gripper_threshold": 1.5},
+        {"num_inference_steps": 0},
+        {"down_dims": (60, 128)},  # not divisible by n_groups
+        {"pretrained_backbone_weights": "ResNet18_Weights.IMAGENET1K_V1"},  # with GroupNorm
+        {"prediction_type": "velocity"},
+    ],
+)
+def test_invalid_config_raises(kwargs):
+    with pytest.raises(ConfigError):
+        HCLMDiffusionConfig(device="cpu", **kwargs)
+
+
+def test_state_only_policy_without_environment_state_is_rejected():
+    """use_images=False leaves only the robot state: not enough to condition on, said clearly."""
+    cfg = HCLMDiffusionConfig(**TINY, use_images=False)
+    cfg.input_features = {schema.OBS_STATE: PolicyFeature(FeatureType.STATE, (16,))}
+    cfg.output_features = {schema.ACTION: PolicyFeature(FeatureType.ACTION, (16,))}
+    with pytest.raises(ConfigError, match="environment_state"):
+        HCLMDiffusionPolicy(cfg)
+
+
+def test_make_policy_keeps_only_consumed_features(meta):
+    """The dual-frame extras are not inputs; use_images=False drops the cameras too."""
+    cfg = HCLMDiffusionConfig(**TINY, use_images=False)
+    make_policy(cfg, ds_meta=meta)
+    assert set(cfg.input_features) == {schema.OBS_STATE, schema.OBS_ENV_STATE}
+    assert set(cfg.output_features) == {schema.ACTION}
+    assert cfg.image_features == {}
+
+
+# --- Processor steps -----------------------------------------------------------------------------
+def test_action_projection_gives_unit_quaternions_same_rotation_and_binary_grippers():
+    """q -> q/|q| with w >= 0 is the same rotation; positions untouched; zero q -> identity."""
+    gen = torch.Generator().manual_seed(0)
+    raw = torch.randn(64, 16, generator=gen) * 3
+    raw[0, 3:7] = 0.0
+    out = binarize_grippers(normalize_quaternions(raw), threshold=0.5)
+    _assert_valid_actions(out)
+    torch.testing.assert_close(out[0, 3:7], torch.tensor([1.0, 0.0, 0.0, 0.0]))
+    for sl, pos in zip(schema.QUAT_SLICES, schema.POS_SLICES, strict=True):
+        q_in = raw[1:, sl] / torch.linalg.vector_norm(raw[1:, sl], dim=-1, keepdim=True)
+        dots = (q_in * out[1:, sl]).sum(-1).abs()
+        torch.testing.assert_close(dots, torch.ones_like(dots))  # ±q: same rotation
+        torch.testing.assert_close(out[:, pos], raw[:, pos])
+    idx = list(schema.GRIPPER_INDICES)
+    torch.testing.assert_close(out[:, idx], (raw[:, idx] >= 0.5).float())
+
+
+def test_world_frame_chunk_matches_recorded_world_action(dataset_root, meta):
+    """The W step's composed action chunk equals the recorded action.world (scipy) up to q sign."""
+    cfg = HCLMDiffusionConfig(**TINY, frame="W")
+    batch = _full_batch(cfg, dataset_root, meta, extra_delta_keys=[schema.ACTION_WORLD])
+    out = HCLMSelectFrameProcessorStep(frame="W")(batch_to_transition(dict(batch)))
+    action, recorded = out[TransitionKey.ACTION], batch[schema.ACTION_WORLD]
+    assert action.shape == recorded.shape == (len(recorded), cfg.horizon, 16)
+    for pos in schema.POS_SLICES:
+        torch.testing.assert_close(action[..., pos], recorded[..., pos], atol=1e-5, rtol=0)
+    for sl in schema.QUAT_SLICES:
+        dots = (action[..., sl] * recorded[..., sl]).sum(-1).abs()
+        torch.testing.assert_close(dots, torch.ones_like(dots), atol=1e-5, rtol=0)
+    obs = out[TransitionKey.OBSERVATION]
+    torch.testing.assert_close(obs[schema.OBS_STATE], batch[schema.OBS_STATE_WORLD])
+    torch.testing.assert_close(obs[schema.OBS_ENV_STATE], batch[schema.OBS_ENV_STATE_WORLD])
+
+
+def test_world_frame_step_rejects_inconsistent_copies(dataset_root, meta):
+    cfg = HCLMDiffusionConfig(**TINY, frame="W")
+    batch = _full_batch(cfg, dataset_root, meta)
+    batch[schema.OBS_T_WORLD_REF] = torch.eye(4).flatten().expand_as(batch[schema.OBS_T_WORLD_REF]).clone()
+    with pytest.raises(DatasetError, match="T_world_ref"):
+        HCLMSelectFrameProcessorStep(frame="W")(batch_to_transition(dict(batch)))
+
+
+# --- Training and acting -------------------------------------------------------------------------
+def test_state_only_training_loss_decreases_and_actions_are_valid(dataset_root, meta):
+    """30 steps on a trivially learnable set: finite, decreasing loss; valid postprocessed actions."""
+    cfg, policy, pre, post = _policy_and_processors(meta, use_images=False)
+    batch = _full_batch(cfg, dataset_root, meta)
+    losses = _train(policy, pre, batch, steps=30)
+    assert np.all(np.isfinite(losses))
+    assert np.mean(losses[-5:]) < 0.7 * np.mean(losses[:5]), losses
+
+    policy.reset()
+    actions = [post(policy.select_action(pre(_current_observation(batch, 3)))) for _ in range(cfg.n_action_steps + 1)]
+    assert actions[0].shape == (1, 16)
+    _assert_valid_actions(torch.cat(actions))
+
+
+def test_image_policy_trains_and_acts(dataset_root, meta):
+    cfg, policy, pre, post = _policy_and_processors(meta, use_images=True, crop_shape=(28, 28))
+    assert set(cfg.image_features) == set(schema.IMAGE_KEYS)
+    batch = _full_batch(cfg, dataset_root, meta)
+    batch = {k: v[:4] for k, v in batch.items() if isinstance(v, torch.Tensor)}
+    losses = _train(policy, pre, batch, steps=2)
+    assert np.all(np.isfinite(losses))
+    policy.reset()
+    action = post(policy.select_action(pre(_current_observation(batch, 0))))
+    assert action.squeeze(0).shape == (16,)
+    _assert_valid_actions(action)
+
+
+def test_world_frame_policy_trains_with_world_statistics(dataset_root, meta):
+    """A "W" policy normalises with the world-frame statistics, and its training loss is finite."""
+    cfg, policy, pre, _ = _policy_and_processors(meta, use_images=False, frame="W")
+    normalizer = pre.steps[-1]
+    torch.testing.assert_close(
+        normalizer._tensor_stats[schema.OBS_STATE]["max"],
+        torch.as_tensor(meta.stats[schema.OBS_STATE_WORLD]["max"], dtype=torch.float32),
+    )
+    batch = _full_batch(cfg, dataset_root, meta)
+    assert np.all(np.isfinite(_train(policy, pre, batch, steps=2)))
+
+
+def test_save_and_load_give_identical_actions(dataset_root, meta, tmp_path):
+    cfg, policy, pre, post = _policy_and_processors(meta, use_images=False)
+    batch = _full_batch(cfg, dataset_root, meta)
+    _train(policy, pre, batch, steps=2)
+    policy.save_pretrained(tmp_path)
+    pre.save_pretrained(tmp_path)
+    post.save_pretrained(tmp_path)
+
+    loaded = HCLMDiffusionPolicy.from_pretrained(tmp_path)
+    loaded_pre, loaded_post = make_pre_post_processors(loaded.config, pretrained_path=str(tmp_path))
+    assert [type(s) for s in loaded_post.steps] == [type(s) for s in post.steps]
+
+    obs = _current_observation(batch, 5)
+    noise = torch.randn(1, cfg.horizon, 16, generator=torch.Generator().manual_seed(1))
+    outputs = []
+    for p, pr, po in ((policy, pre, post), (loaded, loaded_pre, loaded_post)):
+        p.eval()
+        p.reset()
+        outputs.append(po(p.select_action(pr(dict(obs)), noise=noise.clone())))
+    torch.testing.assert_close(outputs[0], outputs[1], atol=0, rtol=0)
+
+
+# --- The real CLI ----------------------------------------------------------------------------------
+def test_lerobot_train_cli_writes_a_loadable_checkpoint(dataset_root, tmp_path):
+    """`lerobot-train --policy.type=hclm_diffusion` (plugin loaded by discover_packages_path)."""
+    out = tmp_path / "out"
+    cmd = [
+        str(Path(sys.executable).with_name("lerobot-train")),
+        "--policy.type=hclm_diffusion",
+        "--policy.discover_packages_path=hclm_lerobot",
+        "--policy.use_images=false",
+        "--policy.device=cpu",
+        "--policy.push_to_hub=false",
+        "--policy.down_dims=[32,64]",
+        "--dataset.repo_id=local/hclm_tiny",
+        f"--dataset.root={dataset_root}",
+        "--dataset.video_backend=pyav",
+        "--steps=2",
+        "--batch_size=2",
+        "--num_workers=0",
+        "--log_freq=1",
+        "--save_freq=2",
+        f"--output_dir={out}",
+        "--wandb.enable=false",
+    ]
+    python_path = os.pathsep.join(filter(None, [str(REPO_ROOT), os.environ.get("PYTHONPATH")]))
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "PYTHONPATH": python_path}
+    result = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert result.returncode == 0, result.stderr[-4000:]
+
+    model_dir = out / "checkpoints" / "000002" / "pretrained_model"
+    assert (model_dir / "model.safetensors").is_file()
+    config = json.loads((model_dir / "config.json").read_text())
+    assert config["type"] == "hclm_diffusion" and config["use_images"] is False
+    assert config["down_dims"] == [32, 64]
+    policy = HCLMDiffusionPolicy.from_pretrained(model_dir)
+    _, post = make_pre_post_processors(policy.config, pretrained_path=str(model_dir))
+    assert [s.__class__.__name__ for s in post.steps][-2:] == [
+        "HCLMNormalizeQuaternionsProcessorStep",
+        "HCLMBinarizeGripperProcessorStep",
+    ]
