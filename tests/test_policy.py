@@ -96,7 +96,7 @@ def _synthetic_episode(rng: np.random.Generator) -> list[dict]:
     for k in range(EPISODE_LEN):
         nxt = min(k + 1, EPISODE_LEN - 1)
         frame = {
-            key: np.full((*IMAGE_HW, 3), 8 * k + 40 * i, dtype=np.uint8)
+            key: np.full((*IMAGE_HW, 3), (8 * k + 40 * i) % 256, dtype=np.uint8)
             for i, key in enumerate(schema.IMAGE_KEYS)
         }
         frame.update(

@@ -190,7 +190,7 @@ class Go2ArxRobot(composer.Entity):
     def _build_gripper(self, root: mjcf.RootElement, link6) -> None:
         cfg = self.config
         g = arx.GRIPPER_INERTIAL
-        gripper = link6.add("body", name=arx.GRIPPER_BODY, pos=arx.GRIPPER_OFFSET_M, gravcomp=1)
+        gripper = link6.add("body", name=arx.GRIPPER_BODY, pos=arx.GRIPPER_OFFSET_M)
         gripper.add("inertial", pos=g.com_m, mass=g.mass_kg, fullinertia=_full_inertia(g))
         gripper.add("site", name=FT_SITE, pos=[0, 0, 0], size=[0.01], group=4)
         gripper.add("geom", type="box", size=[0.025, 0.045, 0.02], pos=[0.025, 0, 0])
@@ -203,7 +203,7 @@ class Go2ArxRobot(composer.Entity):
         )
         finger_len = ee_in_gripper[0] - 0.05 + 0.02
         for side, sign in (("left", 1.0), ("right", -1.0)):
-            finger = gripper.add("body", name=f"finger_{side}_link", pos=[0.05, 0, 0], gravcomp=1)
+            finger = gripper.add("body", name=f"finger_{side}_link", pos=[0.05, 0, 0])
             finger.add(
                 "joint", name=f"finger_{side}", type="slide", axis=[0, sign, 0],
                 range=[0.0, arx.FINGER_STROKE_M], armature=0.01, damping=2.0, actuatorgravcomp="false",

@@ -39,6 +39,7 @@ class IdealLocomotion:
         self._yaw = float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
         self._twist_cmd = np.zeros(3)
         self._twist = np.zeros(3)
+        self._robot_mass = float(self.scene.model.body_subtreemass[h.trunk_body])
 
     @property
     def commanded_twist(self) -> np.ndarray:
@@ -65,6 +66,13 @@ class IdealLocomotion:
         d.qpos[h.base_qpos : h.base_qpos + 3] = [self._xy[0], self._xy[1], self._z]
         d.qpos[h.base_qpos + 3 : h.base_qpos + 7] = [np.cos(self._yaw / 2), 0.0, 0.0, np.sin(self._yaw / 2)]
         d.qvel[h.base_dof : h.base_dof + 6] = [v_world[0], v_world[1], 0.0, 0.0, 0.0, wz]
+        # Hold the whole robot's weight at its centre of mass, so the free joint's dynamics see a
+        # supported trunk (its pose is overwritten anyway; this keeps accelerations, and hence the
+        # wrist F/T readings, those of a robot standing still or moving smoothly).
+        weight = self._robot_mass * -self.scene.model.opt.gravity
+        lever = d.subtree_com[h.trunk_body] - d.xipos[h.trunk_body]
+        d.xfrc_applied[h.trunk_body, :3] = weight
+        d.xfrc_applied[h.trunk_body, 3:] = np.cross(lever, weight)
         q, qd = d.qpos[h.leg_qpos], d.qvel[h.leg_dof]
         tau = STANCE_KP_NM_PER_RAD * (DEFAULT_POSE_MJCF - q) - STANCE_KD_NMS_PER_RAD * qd
         d.ctrl[h.leg_actuators] = np.clip(tau, -h.leg_torque_limit, h.leg_torque_limit)

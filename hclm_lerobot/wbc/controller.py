@@ -1,0 +1,401 @@
+"""The 100 Hz whole-body controller of both robots: MPC → admittance → QP → locomotion + arm.
+
+Per tick (``tick_dt_s`` = 10 ms), for each robot ``i``:
+
+1. **Waypoint interpolation.** 20 Hz EE targets are interpolated over one policy period:
+   linear in position, slerp in orientation; the feed-forward twist is the waypoint's rate.
+2. **Proactive MPC** (every ``mpc_period_ticks``): from ``x0 = [p_b, Θ_b, q]`` toward the
+   current target, with the partner's base (constant-velocity prediction) and the obstacles as
+   DCBFs; its first input gives the base velocity reference ``(v_xy, ψ̇)``.
+3. **Cooperative admittance** (only while both grippers hold the shared object): the internal
+   part of the measured wrist wrenches yields ``Δẋ_adm,i``, integrated into the EE reference.
+4. **Reactive QP**: ``min ½ Σ w ‖J ν − e‖² + λ‖ν‖²`` with the EE task
+   ``e = ẋ_ff + Δẋ_adm + K_p [p* − p; log(R* Rᵀ)]``, the base task toward the MPC reference and
+   the posture task, under velocity/joint limits, heading-frame speed limits, ``v_z = ω_x =
+   ω_y = 0`` (a legged base does not track them) and the DCBFs linearised over one tick.
+5. **Execution**: the arm rates are integrated into the position servos' targets (with the
+   measured base motion that the QP did not command compensated through ``J_q⁺``), the base
+   twist goes to the locomotion layer in the heading frame, grippers get their commands.
+
+A QP failure (:class:`SolverError`) is turned into a safe hold for that tick (zero base twist,
+arm targets kept) and counted in :attr:`WholeBodyController.stats`.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from hclm_lerobot.errors import ActionError, ConfigError, SolverError
+from hclm_lerobot.geometry import (
+    quat_error_rotvec,
+    quat_normalize,
+    quat_to_matrix,
+    quat_to_rpy,
+    slerp,
+)
+from hclm_lerobot.sim import arx5_params as arx
+from hclm_lerobot.sim.scene import DualRobotScene
+from hclm_lerobot.wbc.admittance import AdmittanceConfig, CooperativeAdmittance, gravity_compensated_wrench
+from hclm_lerobot.wbc.kinematics import RobotKinematics
+from hclm_lerobot.wbc.locomotion import LocomotionConfig, make_locomotion
+from hclm_lerobot.wbc.mpc import BoxObstacle, CircleObstacle, KinematicMPC, MPCConfig, Obstacle
+from hclm_lerobot.wbc.qp import (
+    Bounds,
+    Constraint,
+    Task,
+    VelocityQP,
+    VelocityQPConfig,
+    base_velocity_task,
+    build_qp,
+    heading_velocity_constraint,
+    posture_task,
+    velocity_bounds,
+)
+
+N_ROBOTS = 2
+UNCONTROLLED_BASE_AXES = (2, 3, 4)  # v_z, ω_x, ω_y: held by the legs, not commanded
+_QP_BIG = 1e9
+
+
+@dataclass(frozen=True)
+class WBCConfig:
+    """Gains and rates of the whole-body controller."""
+
+    tick_dt_s: float = 0.01
+    waypoint_dt_s: float = 0.05
+    mpc_period_ticks: int = 2
+    use_mpc: bool = True
+    ee_pos_gain_1_s: float = 8.0
+    ee_rot_gain_1_s: float = 5.0
+    ee_weight: float = 10.0
+    ee_rot_weight: float = 2.0
+    base_weight: float = 1.0
+    posture_weight: float = 0.02
+    posture_gain_1_s: float = 1.0
+    q_nominal_rad: tuple[float, ...] = field(default_factory=lambda: tuple(arx.Q_NOMINAL.tolist()))
+    arm_leash_rad: float = 0.15
+    compensate_base_motion: bool = True
+    qp_dcbf_gamma_per_tick: float = 0.05
+    qp: VelocityQPConfig = field(default_factory=VelocityQPConfig)
+    mpc: MPCConfig = field(default_factory=MPCConfig)
+    admittance: AdmittanceConfig = field(default_factory=AdmittanceConfig)
+    locomotion: LocomotionConfig = field(default_factory=LocomotionConfig)
+
+    def __post_init__(self) -> None:
+        ratio = self.waypoint_dt_s / self.tick_dt_s
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ConfigError(f"{self.waypoint_dt_s=} must be a whole multiple of {self.tick_dt_s=}")
+        if self.mpc_period_ticks < 1:
+            raise ConfigError(f"{self.mpc_period_ticks=} must be >= 1")
+        if abs(self.qp.dt_s - self.tick_dt_s) > 1e-12:
+            raise ConfigError(f"{self.qp.dt_s=} must equal {self.tick_dt_s=}")
+        if not 0 < self.qp_dcbf_gamma_per_tick <= 1:
+            raise ConfigError(f"{self.qp_dcbf_gamma_per_tick=} must be in (0, 1]")
+        for name in ("ee_pos_gain_1_s", "ee_rot_gain_1_s", "ee_weight", "base_weight", "arm_leash_rad"):
+            if getattr(self, name) <= 0:
+                raise ConfigError(f"{name}={getattr(self, name)!r} must be > 0")
+
+    @property
+    def ticks_per_waypoint(self) -> int:
+        return round(self.waypoint_dt_s / self.tick_dt_s)
+
+
+class EETargets(NamedTuple):
+    """Both robots' world-frame EE targets and gripper commands."""
+
+    pos: np.ndarray  # (2, 3) [m]
+    quat: np.ndarray  # (2, 4) (w, x, y, z), unit
+    gripper: np.ndarray  # (2,) 0 open .. 1 closed
+
+
+class TickInfo(NamedTuple):
+    reactive_ms: float  # kinematics + admittance + QP, both robots
+    mpc_ms: float  # both robots (0 on ticks without an MPC solve)
+    mpc_success: tuple[bool, bool]
+    h_min: float  # smallest barrier value seen by the MPC this tick [m²]
+    internal_force_n: float  # ‖f_int‖ (forces only) while the admittance is active, else 0
+    qp_failed: tuple[bool, bool]
+
+
+def validate_targets(pos, quat, gripper) -> EETargets:
+    """Check shapes and finiteness, normalise quaternions (non-zero norm), clip grippers to [0, 1]."""
+    try:
+        pos = np.asarray(pos, dtype=float)
+        quat = np.asarray(quat, dtype=float)
+        gripper = np.asarray(gripper, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ActionError(f"EE targets must be numeric arrays: {exc}") from exc
+    if pos.shape != (N_ROBOTS, 3) or quat.shape != (N_ROBOTS, 4) or gripper.shape != (N_ROBOTS,):
+        raise ActionError(
+            f"EE targets need pos (2, 3), quat (2, 4), gripper (2,); got {pos.shape}, {quat.shape}, {gripper.shape}"
+        )
+    if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(quat)) and np.all(np.isfinite(gripper))):
+        raise ActionError("EE targets contain NaN or inf; nothing was applied")
+    norms = np.linalg.norm(quat, axis=1)
+    if np.any(norms < 1e-6):
+        raise ActionError(f"EE target quaternion with zero norm ({norms}); cannot normalise")
+    return EETargets(pos.copy(), quat_normalize(quat), np.clip(gripper, 0.0, 1.0))
+
+
+class WholeBodyController:
+    """Runs both robots' WBC at 100 Hz on a :class:`DualRobotScene` (see the module docstring)."""
+
+    def __init__(self, scene: DualRobotScene, config: WBCConfig | None = None) -> None:
+        self.config = config or WBCConfig()
+        cfg = self.config
+        if abs(scene.config.control_dt_s - cfg.tick_dt_s) > 1e-12:
+            raise ConfigError(f"scene control_dt_s={scene.config.control_dt_s} must equal {cfg.tick_dt_s=}")
+        self.scene = scene
+        self.kin = [RobotKinematics() for _ in range(N_ROBOTS)]
+        self.qp = [VelocityQP(cfg.qp) for _ in range(N_ROBOTS)]
+        self.mpc = [KinematicMPC(cfg.mpc) for _ in range(N_ROBOTS)]
+        self.admittance = CooperativeAdmittance(cfg.admittance)
+        scene.clear_substep_callbacks()
+        self.locomotion = [make_locomotion(scene, i, cfg.locomotion) for i in range(N_ROBOTS)]
+        self._q_nom = np.asarray(cfg.q_nominal_rad)
+        self.obstacles: list[Obstacle] = []
+        self.shared_object: str | None = None
+        self.reset()
+
+    # -- episode ---------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Hold the current EE poses; forget MPC warm starts and admittance offsets."""
+        for loco in self.locomotion:
+            loco.reset()
+        for mpc in self.mpc:
+            mpc.reset()
+        for qp in self.qp:
+            qp.reset()
+        pos, quat = zip(*(self.scene.ee_pose(i) for i in range(N_ROBOTS)), strict=True)
+        self._from = EETargets(np.array(pos), np.array(quat), np.zeros(N_ROBOTS))
+        self._to = self._from
+        self._ticks_since_waypoint = self.config.ticks_per_waypoint
+        self._q_cmd = [self.scene.arm_q(i) for i in range(N_ROBOTS)]
+        self._adm_offset = np.zeros((N_ROBOTS, 6))
+        self._base_ref = [np.zeros(3) for _ in range(N_ROBOTS)]  # (vx, vy, ψ̇) world
+        self._nu_cmd = [np.zeros(12) for _ in range(N_ROBOTS)]
+        self._tick = 0
+        self.shared_object = None
+        self.stats = {"qp_failures": 0, "mpc_failures": 0, "ticks": 0}
+        self._last_info: TickInfo | None = None
+
+    def set_targets(self, pos, quat, gripper) -> EETargets:
+        """New 20 Hz waypoint for both robots (world frame). Returns what will be applied."""
+        targets = validate_targets(pos, quat, gripper)
+        self._from = EETargets(*self.current_target()[:2], self._to.gripper)
+        self._to = targets
+        self._ticks_since_waypoint = 0
+        return targets
+
+    def set_obstacles(self, obstacles: Sequence[Obstacle]) -> None:
+        if len(obstacles) > self.config.mpc.max_obstacles:
+            raise ConfigError(f"{len(obstacles)} obstacles > {self.config.mpc.max_obstacles=}")
+        self.obstacles = list(obstacles)
+
+    def current_target(self) -> EETargets:
+        """The interpolated target of this tick (positions linear, orientations slerp)."""
+        n = self.config.ticks_per_waypoint
+        alpha = min(1.0, (self._ticks_since_waypoint + 1) / n)
+        pos = (1 - alpha) * self._from.pos + alpha * self._to.pos
+        quat = np.stack([slerp(self._from.quat[i], self._to.quat[i], alpha) for i in range(N_ROBOTS)])
+        return EETargets(pos, quat, self._to.gripper)
+
+    # -- the loop ----------------------------------------------------------------------------
+    def tick(self) -> TickInfo:
+        """One 10 ms WBC tick, then one tick of physics (10 steps of 1 ms)."""
+        cfg, scene = self.config, self.scene
+        target = self.current_target()
+        moving = self._ticks_since_waypoint < cfg.ticks_per_waypoint
+        ff_v = (self._to.pos - self._from.pos) / cfg.waypoint_dt_s if moving else np.zeros((N_ROBOTS, 3))
+        ff_w = (
+            np.stack([quat_error_rotvec(self._to.quat[i], self._from.quat[i]) for i in range(N_ROBOTS)]) / cfg.waypoint_dt_s
+            if moving
+            else np.zeros((N_ROBOTS, 3))
+        )
+        base = [scene.base_pose(i) for i in range(N_ROBOTS)]
+        q_arm = [scene.arm_q(i) for i in range(N_ROBOTS)]
+
+        # 2. proactive MPC
+        mpc_ms, h_min, mpc_ok = 0.0, float("inf"), [True, True]
+        if cfg.use_mpc and self._tick % cfg.mpc_period_ticks == 0:
+            t0 = time.perf_counter()
+            for i in range(N_ROBOTS):
+                res = self._solve_mpc(i, base, q_arm, target)
+                mpc_ok[i] = bool(res.success)
+                h_min = min(h_min, float(res.h_min))
+                if not res.success:
+                    self.stats["mpc_failures"] += 1
+                self._base_ref[i] = np.array([res.u0[0], res.u0[1], res.u0[5]])
+            mpc_ms = (time.perf_counter() - t0) * 1e3
+        elif not cfg.use_mpc:
+            self._base_ref = [np.zeros(3) for _ in range(N_ROBOTS)]
+
+        t0 = time.perf_counter()
+        # 3. cooperative admittance
+        ee_now = [None, None]
+        for i in range(N_ROBOTS):
+            self.kin[i].update(base[i][0], base[i][1], q_arm[i])
+            ee_now[i] = self.kin[i].ee_pose()
+        adm_twist, f_int_norm = self._admittance(ee_now, target)
+        self._adm_offset += adm_twist * cfg.tick_dt_s
+        if not np.any(adm_twist):
+            self._adm_offset *= 0.98  # bleed off a released object's offsets
+
+        # 4. reactive QP and 5. execution
+        qp_failed = [False, False]
+        for i in range(N_ROBOTS):
+            ee = ee_now[i]
+            jac = self.kin[i].ee_jacobian()
+            p_star = target.pos[i] + self._adm_offset[i, :3]
+            err_p = p_star - ee.pos
+            err_r = quat_error_rotvec(target.quat[i], ee.quat) + self._adm_offset[i, 3:]
+            e_ee = np.concatenate(
+                [ff_v[i] + adm_twist[i, :3] + cfg.ee_pos_gain_1_s * err_p, ff_w[i] + adm_twist[i, 3:] + cfg.ee_rot_gain_1_s * err_r]
+            )
+            w_ee = np.array([cfg.ee_weight] * 3 + [cfg.ee_rot_weight] * 3)
+            tasks = [
+                Task("ee", np.sqrt(w_ee)[:, None] * jac, np.sqrt(w_ee) * e_ee, 1.0),
+                base_velocity_task(np.array([self._base_ref[i][0], self._base_ref[i][1], 0, 0, 0, self._base_ref[i][2]]), cfg.base_weight),
+                posture_task(q_arm[i], self._q_nom, cfg.posture_gain_1_s, cfg.posture_weight),
+            ]
+            bounds = velocity_bounds(q_arm[i], cfg.qp)
+            lb, ub = bounds.lower.copy(), bounds.upper.copy()
+            lb[list(UNCONTROLLED_BASE_AXES)] = 0.0
+            ub[list(UNCONTROLLED_BASE_AXES)] = 0.0
+            yaw = float(quat_to_rpy(base[i][1])[2])
+            constraints = [heading_velocity_constraint(yaw, cfg.qp), *self._qp_barriers(i, base)]
+            try:
+                nu = self.qp[i].solve(build_qp(tasks, Bounds(lb, ub), cfg.qp, constraints))
+            except SolverError:
+                qp_failed[i] = True
+                self.stats["qp_failures"] += 1
+                nu = np.zeros(12)
+                nu[6:] = 0.0
+            self._nu_cmd[i] = nu
+            self._execute(i, nu, jac, base[i], q_arm[i], target.gripper[i], hold=qp_failed[i])
+        reactive_ms = (time.perf_counter() - t0) * 1e3
+
+        scene.step()
+        self._ticks_since_waypoint += 1
+        self._tick += 1
+        self.stats["ticks"] += 1
+        info = TickInfo(reactive_ms, mpc_ms, (mpc_ok[0], mpc_ok[1]), h_min, f_int_norm, (qp_failed[0], qp_failed[1]))
+        self._last_info = info
+        return info
+
+    def run_waypoint(self) -> list[TickInfo]:
+        """Run the ticks of one waypoint period (5 ticks = 50 ms)."""
+        return [self.tick() for _ in range(self.config.ticks_per_waypoint)]
+
+    # -- pieces ------------------------------------------------------------------------------
+    def _solve_mpc(self, i: int, base, q_arm, target: EETargets):
+        mpc = self.mpc[i]
+        n = mpc.horizon
+        pos_b, quat_b = base[i]
+        x0 = np.concatenate([pos_b, quat_to_rpy(quat_b), q_arm[i]])
+        ref = np.tile(np.concatenate([target.pos[i] + self._adm_offset[i, :3], target.quat[i]]), (n + 1, 1))
+        j = 1 - i
+        partner_p = base[j][0][:2]
+        partner_v = self.scene.base_twist(j)[0][:2]
+        t = np.arange(n + 1)[:, None] * self.config.mpc.dt_s
+        partner = partner_p[None, :] + t * partner_v[None, :]
+        return mpc.solve(x0, ref, partner, self.obstacles)
+
+    def _barrier_list(self, i: int, base) -> list[tuple[np.ndarray, float]]:
+        """(centre (2,), radius [m]) circles this robot's base must stay out of."""
+        m = self.config.mpc
+        rho = m.robot_radius_m + m.margin_m
+        circles = [(base[1 - i][0][:2], m.partner_radius_m + rho)]
+        for ob in self.obstacles:
+            if isinstance(ob, CircleObstacle):
+                circles.append((np.asarray(ob.center_xy_m, dtype=float), float(ob.radius_m) + rho))
+            elif isinstance(ob, BoxObstacle):
+                half = np.asarray(ob.half_extents_m, dtype=float)
+                circles.append((np.asarray(ob.center_xy_m, dtype=float), float(np.linalg.norm(half)) + rho))
+        return circles
+
+    def _qp_barriers(self, i: int, base) -> list[Constraint]:
+        """DCBF over one tick: ``∇hᵀ v_xy Δt >= −γ h`` for ``h = ‖p − c‖² − r²`` (circles).
+
+        Boxes use their circumscribed circle here (conservative); the MPC uses the superellipse.
+        """
+        p = base[i][0][:2]
+        rows = []
+        for c, r in self._barrier_list(i, base):
+            d = p - c
+            h = float(d @ d - r * r)
+            C = np.zeros((1, 12))
+            C[0, :2] = 2.0 * d * self.config.tick_dt_s
+            lower = -self.config.qp_dcbf_gamma_per_tick * h
+            rows.append(Constraint(C, np.array([min(lower, _QP_BIG)]), np.array([_QP_BIG])))
+        return rows
+
+    def wrist_wrench_world(self, i: int) -> np.ndarray:
+        """Gravity-compensated wrench (6,) the held object exerts on gripper ``i`` (world, about the F/T site).
+
+        MuJoCo's force/torque sensor reports what link 6 exerts on the gripper subtree; the
+        compensation expects what the tool side exerts on the arm, hence the sign flip.
+        """
+        f, tau = self.scene.wrist_wrench_sensor(i)
+        _, rot = self.scene.ft_frame(i)
+        h = self.scene.robots[i]
+        com_world = self.scene.data.subtree_com[h.gripper_body] - self.scene.data.site_xpos[h.ft_site]
+        return gravity_compensated_wrench(-f, -tau, rot, self.scene.gripper_subtree_mass(i), rot.T @ com_world)
+
+    def _admittance(self, ee_now, target: EETargets) -> tuple[np.ndarray, float]:
+        both = (
+            self.shared_object is not None
+            and bool(np.all(target.gripper > 0.5))
+            and self.config.admittance.enabled
+        )
+        if not both:
+            self.admittance.update(np.zeros((2, 3)), np.zeros(3), np.zeros((2, 6)), False)
+            return np.zeros((N_ROBOTS, 6)), 0.0
+        obj_pos, _ = self.scene.prop_pose(self.shared_object)
+        wrenches = np.stack([self.wrist_wrench_world(i) for i in range(N_ROBOTS)])
+        ft_pos = np.stack([self.scene.ft_frame(i)[0] for i in range(N_ROBOTS)])
+        twist = self.admittance.update(ft_pos, obj_pos, wrenches, True)
+        f_int = self.admittance.last_internal_wrench
+        return twist, float(np.linalg.norm(f_int[:, :3]))
+
+    def internal_force_now(self) -> float:
+        """‖f_int‖ (forces only) for the shared object, measured even when the admittance is off."""
+        if self.shared_object is None:
+            return 0.0
+        from hclm_lerobot.wbc.admittance import grasp_matrix, internal_wrench
+
+        obj_pos, _ = self.scene.prop_pose(self.shared_object)
+        ft_pos = np.stack([self.scene.ft_frame(i)[0] for i in range(N_ROBOTS)])
+        wrenches = np.stack([self.wrist_wrench_world(i) for i in range(N_ROBOTS)])
+        f_int = internal_wrench(grasp_matrix(ft_pos - obj_pos), wrenches.reshape(-1)).reshape(N_ROBOTS, 6)
+        return float(np.linalg.norm(f_int[:, :3]))
+
+    def _execute(self, i: int, nu: np.ndarray, jac: np.ndarray, base, q_arm: np.ndarray, gripper: float, hold: bool) -> None:
+        cfg, scene = self.config, self.scene
+        pos_b, quat_b = base
+        qd = nu[6:].copy()
+        if hold:
+            self.locomotion[i].set_twist(np.zeros(3))
+        else:
+            if cfg.compensate_base_motion:
+                v_meas, w_body = scene.base_twist(i)
+                w_meas = quat_to_matrix(quat_b) @ w_body
+                d_base = np.concatenate([v_meas, w_meas]) - nu[:6]
+                jq = jac[:, 6:]
+                damped = jq.T @ np.linalg.inv(jq @ jq.T + 1e-3 * np.eye(6))
+                qd -= damped @ (jac[:, :6] @ d_base)
+            limit = cfg.qp.limits.velocity_limit[6:]
+            qd = np.clip(qd, -limit, limit)
+            self._q_cmd[i] = self._q_cmd[i] + qd * cfg.tick_dt_s
+            self._q_cmd[i] = np.clip(self._q_cmd[i], q_arm - cfg.arm_leash_rad, q_arm + cfg.arm_leash_rad)
+            yaw = float(quat_to_rpy(quat_b)[2])
+            c, s = np.cos(yaw), np.sin(yaw)
+            vx, vy = nu[0], nu[1]
+            self.locomotion[i].set_twist(np.array([c * vx + s * vy, -s * vx + c * vy, nu[5]]))
+        scene.set_arm_targets(i, self._q_cmd[i])
+        scene.set_gripper(i, gripper)
