@@ -89,9 +89,8 @@ def _synthetic_episode(rng: np.random.Generator) -> list[dict]:
             pos, rot = rot_ref.apply(obj_pos) + t_ref, rot_ref * obj_rot
         return np.concatenate([pos, rot.as_quat(scalar_first=True)]).astype(np.float32)
 
-    base_pose = np.concatenate(
-        [t_ref, rot_ref.as_quat(scalar_first=True), t_ref + [1.0, 0.0, 0.0], rot_ref.as_quat(scalar_first=True)]
-    ).astype(np.float32)
+    q_ref = rot_ref.as_quat(scalar_first=True)
+    base_pose = np.concatenate([t_ref, q_ref, t_ref + [1.0, 0.0, 0.0], q_ref]).astype(np.float32)
     frames = []
     for k in range(EPISODE_LEN):
         nxt = min(k + 1, EPISODE_LEN - 1)
@@ -135,19 +134,30 @@ def meta(dataset_root) -> LeRobotDatasetMetadata:
     return LeRobotDatasetMetadata("local/hclm_tiny", root=dataset_root)
 
 
+@pytest.fixture(scope="module", autouse=True)
+def _one_torch_thread():
+    """Tiny models gain nothing from threads, and on shared cores threads fight; restore afterwards."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
+@pytest.fixture(scope="module")
+def batch(dataset_root, meta) -> dict:
+    """Every training sample of the tiny dataset in one batch, with an action.world chunk too."""
+    cfg = HCLMDiffusionConfig(**TINY)
+    delta = resolve_delta_timestamps(cfg, meta)
+    delta[schema.ACTION_WORLD] = delta[schema.ACTION]
+    ds = LeRobotDataset("local/hclm_tiny", root=dataset_root, delta_timestamps=delta)
+    return next(iter(torch.utils.data.DataLoader(ds, batch_size=len(ds), shuffle=False)))
+
+
 def _policy_and_processors(meta, **overrides):
     cfg = HCLMDiffusionConfig(**{**TINY, **overrides})
     policy = make_policy(cfg, ds_meta=meta)
     pre, post = make_pre_post_processors(cfg, dataset_stats=meta.stats)
     return cfg, policy, pre, post
-
-
-def _full_batch(cfg, dataset_root, meta, extra_delta_keys=()) -> dict:
-    delta = resolve_delta_timestamps(cfg, meta)
-    for key in extra_delta_keys:
-        delta[key] = delta[schema.ACTION]
-    ds = LeRobotDataset("local/hclm_tiny", root=dataset_root, delta_timestamps=delta)
-    return next(iter(torch.utils.data.DataLoader(ds, batch_size=len(ds), shuffle=False)))
 
 
 def _train(policy, pre, batch, steps: int, lr: float = 1e-3) -> list[float]:
@@ -187,7 +197,10 @@ def test_registered_and_found_by_naming_convention():
     assert PreTrainedConfig.get_choice_class("hclm_diffusion") is HCLMDiffusionConfig
     assert get_policy_class("hclm_diffusion") is HCLMDiffusionPolicy
     cfg = HCLMDiffusionConfig(device="cpu")
-    assert cfg.type == "hclm_diffusion"
+    assert cfg.type == "hclm_diffusion" and cfg.frame == "BW"
+    assert HCLMDiffusionConfig(device="cpu", frame="w").frame == "W"
+    pre, post = make_pre_post_processors(cfg)  # make_hclm_diffusion_pre_post_processors, by name
+    assert any(isinstance(step, HCLMSelectFrameProcessorStep) for step in pre.steps)
     assert cfg.noise_scheduler_type == "DDIM" and cfg.num_inference_steps == 10
     assert cfg.pretrained_backbone_weights is None and cfg.use_group_norm
     assert cfg.drop_n_last_frames == cfg.horizon - cfg.n_action_steps - cfg.n_obs_steps + 1
@@ -248,10 +261,9 @@ def test_action_projection_gives_unit_quaternions_same_rotation_and_binary_gripp
     torch.testing.assert_close(out[:, idx], (raw[:, idx] >= 0.5).float())
 
 
-def test_world_frame_chunk_matches_recorded_world_action(dataset_root, meta):
+def test_world_frame_chunk_matches_recorded_world_action(batch):
     """The W step's composed action chunk equals the recorded action.world (scipy) up to q sign."""
     cfg = HCLMDiffusionConfig(**TINY, frame="W")
-    batch = _full_batch(cfg, dataset_root, meta, extra_delta_keys=[schema.ACTION_WORLD])
     out = HCLMSelectFrameProcessorStep(frame="W")(batch_to_transition(dict(batch)))
     action, recorded = out[TransitionKey.ACTION], batch[schema.ACTION_WORLD]
     assert action.shape == recorded.shape == (len(recorded), cfg.horizon, 16)
@@ -265,33 +277,40 @@ def test_world_frame_chunk_matches_recorded_world_action(dataset_root, meta):
     torch.testing.assert_close(obs[schema.OBS_ENV_STATE], batch[schema.OBS_ENV_STATE_WORLD])
 
 
-def test_world_frame_step_rejects_inconsistent_copies(dataset_root, meta):
-    cfg = HCLMDiffusionConfig(**TINY, frame="W")
-    batch = _full_batch(cfg, dataset_root, meta)
+def test_world_frame_step_rejects_inconsistent_copies(batch):
+    batch = dict(batch)
     batch[schema.OBS_T_WORLD_REF] = torch.eye(4).flatten().expand_as(batch[schema.OBS_T_WORLD_REF]).clone()
     with pytest.raises(DatasetError, match="T_world_ref"):
         HCLMSelectFrameProcessorStep(frame="W")(batch_to_transition(dict(batch)))
 
 
 # --- Training and acting -------------------------------------------------------------------------
-def test_state_only_training_loss_decreases_and_actions_are_valid(dataset_root, meta):
-    """30 steps on a trivially learnable set: finite, decreasing loss; valid postprocessed actions."""
-    cfg, policy, pre, post = _policy_and_processors(meta, use_images=False)
-    batch = _full_batch(cfg, dataset_root, meta)
-    losses = _train(policy, pre, batch, steps=30)
+def test_state_only_training_learns_and_actions_are_valid(meta, batch):
+    """30 steps on a trivially learnable set (chunks are linear in time): the denoising loss falls
+    several-fold; the postprocessed actions have unit quaternions and binary grippers.
+
+    The test predicts the clean chunk ("sample"): an epsilon-predicting U-Net, the default, needs
+    a few hundred steps before its loss leaves ~1 (checked for finiteness below)."""
+    cfg, policy, pre, post = _policy_and_processors(meta, use_images=False, prediction_type="sample")
+    losses = _train(policy, pre, batch, steps=30, lr=3e-3)
     assert np.all(np.isfinite(losses))
-    assert np.mean(losses[-5:]) < 0.7 * np.mean(losses[:5]), losses
+    assert np.mean(losses[-5:]) < 0.3 * np.mean(losses[:5]), losses
 
     policy.reset()
-    actions = [post(policy.select_action(pre(_current_observation(batch, 3)))) for _ in range(cfg.n_action_steps + 1)]
+    obs = _current_observation(batch, 3)
+    actions = [post(policy.select_action(pre(dict(obs)))) for _ in range(cfg.n_action_steps + 1)]
     assert actions[0].shape == (1, 16)
     _assert_valid_actions(torch.cat(actions))
 
 
-def test_image_policy_trains_and_acts(dataset_root, meta):
+def test_default_epsilon_policy_loss_is_finite(meta, batch):
+    _, policy, pre, _ = _policy_and_processors(meta, use_images=False)
+    assert np.all(np.isfinite(_train(policy, pre, batch, steps=3)))
+
+
+def test_image_policy_trains_and_acts(meta, batch):
     cfg, policy, pre, post = _policy_and_processors(meta, use_images=True, crop_shape=(28, 28))
     assert set(cfg.image_features) == set(schema.IMAGE_KEYS)
-    batch = _full_batch(cfg, dataset_root, meta)
     batch = {k: v[:4] for k, v in batch.items() if isinstance(v, torch.Tensor)}
     losses = _train(policy, pre, batch, steps=2)
     assert np.all(np.isfinite(losses))
@@ -301,21 +320,20 @@ def test_image_policy_trains_and_acts(dataset_root, meta):
     _assert_valid_actions(action)
 
 
-def test_world_frame_policy_trains_with_world_statistics(dataset_root, meta):
-    """A "W" policy normalises with the world-frame statistics, and its training loss is finite."""
-    cfg, policy, pre, _ = _policy_and_processors(meta, use_images=False, frame="W")
-    normalizer = pre.steps[-1]
-    torch.testing.assert_close(
-        normalizer._tensor_stats[schema.OBS_STATE]["max"],
-        torch.as_tensor(meta.stats[schema.OBS_STATE_WORLD]["max"], dtype=torch.float32),
-    )
-    batch = _full_batch(cfg, dataset_root, meta)
+def test_world_frame_policy_normalises_with_world_statistics(meta, batch):
+    """A "W" policy's preprocessed state and action fill [-1, 1] (MIN_MAX of the world copies; the
+    canonical statistics would put them outside), and its training loss is finite."""
+    _, policy, pre, _ = _policy_and_processors(meta, use_images=False, frame="W")
+    processed = pre(dict(batch))
+    for key in (schema.OBS_STATE, schema.ACTION):
+        values = processed[key]
+        assert float(values.abs().max()) <= 1.0 + 1e-4, key
+        assert float(values.amax()) > 0.99 and float(values.amin()) < -0.99, key
     assert np.all(np.isfinite(_train(policy, pre, batch, steps=2)))
 
 
-def test_save_and_load_give_identical_actions(dataset_root, meta, tmp_path):
+def test_save_and_load_give_identical_actions(meta, batch, tmp_path):
     cfg, policy, pre, post = _policy_and_processors(meta, use_images=False)
-    batch = _full_batch(cfg, dataset_root, meta)
     _train(policy, pre, batch, steps=2)
     policy.save_pretrained(tmp_path)
     pre.save_pretrained(tmp_path)

@@ -20,7 +20,7 @@ def scene():
 
 
 def test_scene_has_two_full_robots(scene):
-    """Each robot: 12 leg + 6 arm + 2 finger joints, 12 leg motors, 6 arm + 1 gripper position actuators."""
+    """Each robot: 12 leg + 6 arm + 2 finger joints, 12 leg motors, 6 arm + 2 finger position actuators."""
     m = scene.model
     assert m.opt.timestep == pytest.approx(0.001)
     for h in scene.robots:

@@ -22,11 +22,12 @@ dict against this contract. Nothing here imports LeRobot: the keys equal LeRobot
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Any, Literal, NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from hclm_lerobot.errors import DatasetError, GeometryError
+from hclm_lerobot.geometry.canonical import Frame
 
 __all__ = [
     "ACTION",
@@ -49,7 +50,6 @@ __all__ = [
     "STATE_DIM",
     "STATE_NAMES",
     "T_WORLD_REF_NAMES",
-    "Frame",
     "SplitState",
     "dual_robot_features",
     "frame_key_map",
@@ -59,8 +59,8 @@ __all__ = [
     "validate_dataset_features",
 ]
 
-Frame = Literal["BW", "W"]
-FRAMES: tuple[str, ...] = ("BW", "W")
+# Frame names as written in configs ("BW", "W"); parsing (case-insensitive) is geometry.Frame's.
+FRAMES: tuple[str, ...] = tuple(member.name for member in Frame)
 
 NUM_ROBOTS = 2
 PER_ROBOT_DIM = 8  # pos (3) + quat (4) + gripper (1)
@@ -103,9 +103,9 @@ _UNIT_QUAT_TOL = 1e-4
 
 # Policy-facing key -> source key, per frame. Keys absent here pass through unchanged, except the
 # frame-specific ones in _FRAME_SPECIFIC_KEYS, which are dropped from a frame view.
-_FRAME_KEY_MAPS: dict[str, dict[str, str]] = {
-    "BW": {OBS_STATE: OBS_STATE, ACTION: ACTION, OBS_ENV_STATE: OBS_ENV_STATE},
-    "W": {OBS_STATE: OBS_STATE_WORLD, ACTION: ACTION_WORLD, OBS_ENV_STATE: OBS_ENV_STATE_WORLD},
+_FRAME_KEY_MAPS: dict[Frame, dict[str, str]] = {
+    Frame.BW: {OBS_STATE: OBS_STATE, ACTION: ACTION, OBS_ENV_STATE: OBS_ENV_STATE},
+    Frame.W: {OBS_STATE: OBS_STATE_WORLD, ACTION: ACTION_WORLD, OBS_ENV_STATE: OBS_ENV_STATE_WORLD},
 }
 _FRAME_SPECIFIC_KEYS = frozenset(
     {
@@ -172,7 +172,9 @@ def dual_robot_features(
         "shape": (int(image_hw[0]), int(image_hw[1]), 3),
         "names": list(_IMAGE_NAMES),
     }
-    features: dict[str, dict[str, Any]] = {key: {**image_spec, "names": list(_IMAGE_NAMES)} for key in IMAGE_KEYS}
+    features: dict[str, dict[str, Any]] = {
+        key: {**image_spec, "names": list(_IMAGE_NAMES)} for key in IMAGE_KEYS
+    }
     features[OBS_STATE] = _float_feature(STATE_NAMES)
     features[ACTION] = _float_feature(ACTION_NAMES)
     features[OBS_STATE_WORLD] = _float_feature(STATE_NAMES)
@@ -236,7 +238,8 @@ def split_state(v: Any) -> SplitState:
     arr = np.asarray(v, dtype=np.float32)
     if arr.ndim == 0 or arr.shape[-1] != STATE_DIM:
         raise DatasetError(
-            f"A dual-robot state/action vector has {STATE_DIM} floats in its last dimension, got shape {arr.shape}."
+            f"A dual-robot state/action vector has {STATE_DIM} floats in its last dimension, "
+            f"got shape {arr.shape}."
         )
     per_robot = arr.reshape(*arr.shape[:-1], NUM_ROBOTS, PER_ROBOT_DIM)
     return SplitState(
@@ -246,14 +249,13 @@ def split_state(v: Any) -> SplitState:
     )
 
 
-def frame_key_map(frame: str) -> dict[str, str]:
-    """Policy-facing key -> key that holds it in a dual-frame dataset, for ``frame`` ("BW" or "W")."""
-    if frame not in _FRAME_KEY_MAPS:
-        raise DatasetError(f"{frame=} must be one of {FRAMES}.")
-    return dict(_FRAME_KEY_MAPS[frame])
+def frame_key_map(frame: str | Frame) -> dict[str, str]:
+    """Policy-facing key -> key that holds it in a dual-frame dataset, for ``frame`` ("BW" or "W",
+    case-insensitive; ConfigError otherwise)."""
+    return dict(_FRAME_KEY_MAPS[Frame.parse(frame)])
 
 
-def select_frame_features(batch_or_features: Mapping[str, Any], frame: str) -> dict[str, Any]:
+def select_frame_features(batch_or_features: Mapping[str, Any], frame: str | Frame) -> dict[str, Any]:
     """The view of a dual-frame features dict, frame dict or batch that a ``frame`` policy sees.
 
     Works on anything keyed by feature name (a ``features`` dict of specs, a recorded frame, a
@@ -265,9 +267,11 @@ def select_frame_features(batch_or_features: Mapping[str, Any], frame: str) -> d
     Values are not copied.
 
     Raises:
-        DatasetError: unknown frame, a required key (state/action) missing, or only one frame
-            holding an environment state.
+        ConfigError: unknown frame.
+        DatasetError: a required key (state/action) missing, or only one frame holding an
+            environment state.
     """
+    frame = Frame.parse(frame)
     key_map = frame_key_map(frame)
     out = {
         k: v
@@ -277,14 +281,14 @@ def select_frame_features(batch_or_features: Mapping[str, Any], frame: str) -> d
     for dst, src in key_map.items():
         if src not in batch_or_features:
             if dst in _OPTIONAL_POLICY_KEYS:
-                other = frame_key_map("BW" if frame == "W" else "W")[dst]
+                other = frame_key_map(Frame.BW if frame is Frame.W else Frame.W)[dst]
                 if other in batch_or_features:
                     raise DatasetError(
                         f"'{other}' is present but '{src}' is missing: a dataset serving both frames needs "
                         f"the environment state in both (record '{src}' too, or drop both)."
                     )
                 continue
-            raise DatasetError(f"'{src}' is missing; a {frame!r}-frame policy reads '{dst}' from it.")
+            raise DatasetError(f"'{src}' is missing; a {frame.name}-frame policy reads '{dst}' from it.")
         out[dst] = batch_or_features[src]
         if src + _PAD_SUFFIX in batch_or_features:
             out[dst + _PAD_SUFFIX] = batch_or_features[src + _PAD_SUFFIX]

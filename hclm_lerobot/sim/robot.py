@@ -50,7 +50,7 @@ FT_SITE = "wrist_ft"
 IMU_SITE = "imu"
 WRIST_CAMERA = "wrist_cam"
 FINGER_JOINTS = ("finger_left", "finger_right")
-GRIPPER_ACTUATOR = "gripper"
+GRIPPER_ACTUATOR = "gripper"  # prefix of the two finger servos gripper_left / gripper_right
 ARM_ACTUATORS = tuple(f"act_{name}" for name in arx.ARM_JOINT_NAMES)
 
 # Render groups: 0 world/props, 1 arm + gripper primitives, 2 Go2 visual meshes,
@@ -214,12 +214,13 @@ class Go2ArxRobot(composer.Entity):
                 friction=[cfg.finger_friction, 0.05, 0.002], mass=arx.FINGER_MASS_KG,
                 solref=[0.004, 1], solimp=[0.95, 0.99, 0.001],
             )
-        # The right finger mirrors the left one.
-        root.equality.add("joint", joint1="finger_right", joint2="finger_left", polycoef=[0, 1, 0, 0, 0])
-        root.actuator.add(
-            "position", name=GRIPPER_ACTUATOR, joint="finger_left", kp=arx.FINGER_KP_N_PER_M, kv=20.0,
-            ctrlrange=[-0.01, arx.FINGER_STROKE_M], forcerange=[-arx.FINGER_FORCE_LIMIT_N, arx.FINGER_FORCE_LIMIT_N],
-        )
+        # One position servo per finger, both driven by the same command (no coupling constraint).
+        for side in ("left", "right"):
+            root.actuator.add(
+                "position", name=f"{GRIPPER_ACTUATOR}_{side}", joint=f"finger_{side}", kp=arx.FINGER_KP_N_PER_M, kv=20.0,
+                ctrlrange=[-0.01, arx.FINGER_STROKE_M],
+                forcerange=[-arx.FINGER_FORCE_LIMIT_N, arx.FINGER_FORCE_LIMIT_N],
+            )
         root.sensor.add("force", name="wrist_force", site=FT_SITE)
         root.sensor.add("torque", name="wrist_torque", site=FT_SITE)
 

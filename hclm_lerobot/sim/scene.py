@@ -25,6 +25,8 @@ from hclm_lerobot.sim import robot as robot_lib  # noqa: E402
 from hclm_lerobot.sim.camera import FisheyeConfig, pinhole_to_fisheye  # noqa: E402
 
 ROBOT_NAMES = ("robot1", "robot2")
+IDEAL_TARGET_SUFFIX = "ideal_target"
+IDEAL_WELD_SUFFIX = "ideal_weld"
 # Default standing leg pose of the Go2 walking policy, per leg (hip, thigh, calf) [rad].
 LEG_DEFAULT_POSE = (0.0, 0.8, -1.5)
 # Geom groups drawn by the wrist cameras (low poly: no Go2 meshes) and the third-person view.
@@ -86,7 +88,7 @@ class RobotHandles:
     arm_qpos: np.ndarray  # (6,)
     arm_dof: np.ndarray
     arm_actuators: np.ndarray
-    gripper_actuator: int
+    gripper_actuators: np.ndarray  # (2,) left, right finger servos
     finger_qpos: np.ndarray  # (2,)
     ee_site: int
     ft_site: int
@@ -94,6 +96,8 @@ class RobotHandles:
     force_sensor_adr: int
     torque_sensor_adr: int
     camera: int
+    ideal_mocap: int  # mocap index of the ideal-locomotion target
+    ideal_weld: int  # equality id welding that target to the trunk
     gripper_body: int
     body_ids: np.ndarray  # every body of this robot
     foot_geoms: np.ndarray
@@ -115,6 +119,15 @@ class DualRobotScene:
         for entity in self.robots_entities:
             frame = root.attach(entity.mjcf_model)
             frame.add("freejoint")
+            # A mocap target welded to the trunk, inactive unless the 'ideal' locomotion servo
+            # uses it (a physical constraint, so contacts on the arm stay consistent).
+            root.worldbody.add("body", name=f"{entity.mjcf_model.model}_{IDEAL_TARGET_SUFFIX}", mocap="true", pos=[0, 0, -1])
+            root.equality.add(
+                "weld", name=f"{entity.mjcf_model.model}_{IDEAL_WELD_SUFFIX}",
+                body1=f"{entity.mjcf_model.model}_{IDEAL_TARGET_SUFFIX}",
+                body2=entity.mjcf_model.find("body", robot_lib.TRUNK_BODY), relpose=[0, 0, 0, 1, 0, 0, 0],
+                active="false", solref=[0.004, 1.0],
+            )
         self.physics = mjcf.Physics.from_mjcf_model(root)
         self.model: mujoco.MjModel = self.physics.model.ptr
         self.data: mujoco.MjData = self.physics.data.ptr
@@ -155,7 +168,7 @@ class DualRobotScene:
             arm_qpos=m.jnt_qposadr[arm].copy(),
             arm_dof=m.jnt_dofadr[arm].copy(),
             arm_actuators=np.array([act_of_joint[j] for j in arm]),
-            gripper_actuator=m.actuator(f"{name}/{robot_lib.GRIPPER_ACTUATOR}").id,
+            gripper_actuators=np.array([m.actuator(f"{name}/{robot_lib.GRIPPER_ACTUATOR}_{side}").id for side in ("left", "right")]),
             finger_qpos=m.jnt_qposadr[[jid(j) for j in robot_lib.FINGER_JOINTS]].copy(),
             ee_site=m.site(f"{name}/{robot_lib.EE_SITE}").id,
             ft_site=m.site(f"{name}/{robot_lib.FT_SITE}").id,
@@ -163,6 +176,8 @@ class DualRobotScene:
             force_sensor_adr=int(m.sensor_adr[m.sensor(f"{name}/wrist_force").id]),
             torque_sensor_adr=int(m.sensor_adr[m.sensor(f"{name}/wrist_torque").id]),
             camera=m.camera(f"{name}/{robot_lib.WRIST_CAMERA}").id,
+            ideal_mocap=int(m.body_mocapid[m.body(f"{name}_{IDEAL_TARGET_SUFFIX}").id]),
+            ideal_weld=m.equality(f"{name}_{IDEAL_WELD_SUFFIX}").id,
             gripper_body=m.body(f"{name}/{arx.GRIPPER_BODY}").id,
             body_ids=body_ids,
             foot_geoms=np.array([m.geom(f"{name}/{g}").id for g in robot_lib.FOOT_GEOMS]),
@@ -190,7 +205,7 @@ class DualRobotScene:
             d.qpos[h.arm_qpos] = q
             d.ctrl[h.arm_actuators] = q
             d.qpos[h.finger_qpos] = arx.FINGER_STROKE_M
-            d.ctrl[h.gripper_actuator] = arx.FINGER_STROKE_M
+            d.ctrl[h.gripper_actuators] = arx.FINGER_STROKE_M
         for i, prop in enumerate(arena_lib.PROPS):
             self.set_prop_pose(prop, np.array([-6.0 + 1.0 * i, -8.0, 0.2]), np.array([1.0, 0, 0, 0]))
         for i, table in enumerate(arena_lib.TASK_TABLES):
@@ -320,7 +335,7 @@ class DualRobotScene:
 
     def set_gripper(self, i: int, command: float) -> None:
         """Gripper command in [0, 1]: 0 open, 1 closed."""
-        self.data.ctrl[self.robots[i].gripper_actuator] = robot_lib.gripper_command_to_ctrl(command)
+        self.data.ctrl[self.robots[i].gripper_actuators] = robot_lib.gripper_command_to_ctrl(command)
 
     def apply_base_force(self, i: int, force_world_n: np.ndarray) -> None:
         """External force on the trunk's centre of mass (stays until changed)."""

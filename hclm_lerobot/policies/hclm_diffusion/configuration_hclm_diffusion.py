@@ -12,11 +12,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from lerobot.configs import FeatureType, PreTrainedConfig
+from lerobot.configs import FeatureType, PolicyFeature, PreTrainedConfig
 from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
 
-from hclm_lerobot.datasets.schema import ACTION, FRAMES, OBS_ENV_STATE, OBS_STATE, STATE_DIM
+from hclm_lerobot.datasets.schema import ACTION, OBS_ENV_STATE, OBS_STATE, STATE_DIM
 from hclm_lerobot.errors import ConfigError
+from hclm_lerobot.geometry.canonical import Frame
 
 # Default wrist camera size is 128x128 (datasets.schema.DEFAULT_IMAGE_HW); a 112x112 random crop
 # (~88 %) is the usual diffusion-policy augmentation (84 of 96 in the original PushT setup).
@@ -73,8 +74,7 @@ class HCLMDiffusionConfig(DiffusionConfig):
     gripper_threshold: float = 0.5
 
     def __post_init__(self) -> None:
-        if self.frame not in FRAMES:
-            raise ConfigError(f"{self.frame=} must be one of {FRAMES}.")
+        self.frame = Frame.parse(self.frame).name  # "BW" | "W"; ConfigError for anything else
         if not 0.0 < self.gripper_threshold < 1.0:
             raise ConfigError(f"{self.gripper_threshold=} must lie in (0, 1): 0 is open, 1 is closed.")
         if self.n_obs_steps < 1:
@@ -94,7 +94,8 @@ class HCLMDiffusionConfig(DiffusionConfig):
             raise ConfigError(f"{self.drop_n_last_frames=} must be >= 0.")
         if self.num_train_timesteps < 1:
             raise ConfigError(f"{self.num_train_timesteps=} must be >= 1.")
-        if self.num_inference_steps is not None and not 1 <= self.num_inference_steps <= self.num_train_timesteps:
+        steps = self.num_inference_steps
+        if steps is not None and not 1 <= steps <= self.num_train_timesteps:
             raise ConfigError(
                 f"{self.num_inference_steps=} must lie in [1, {self.num_train_timesteps=}] (or be None)."
             )
@@ -107,8 +108,9 @@ class HCLMDiffusionConfig(DiffusionConfig):
             raise ConfigError(f"{self.diffusion_step_embed_dim=} must be >= 1.")
         if self.use_group_norm and self.pretrained_backbone_weights:
             raise ConfigError(
-                f"{self.use_group_norm=} replaces BatchNorm, which ruins {self.pretrained_backbone_weights=}; "
-                "set pretrained_backbone_weights=None (no download) or use_group_norm=False."
+                f"{self.use_group_norm=} replaces BatchNorm, which ruins "
+                f"{self.pretrained_backbone_weights=}; set pretrained_backbone_weights=None "
+                "(no download) or use_group_norm=False."
             )
         try:
             super().__post_init__()
@@ -116,7 +118,7 @@ class HCLMDiffusionConfig(DiffusionConfig):
             raise ConfigError(str(e)) from e
 
     @property
-    def image_features(self):  # -> dict[str, PolicyFeature]
+    def image_features(self) -> dict[str, PolicyFeature]:
         """The camera inputs the model encodes: none when ``use_images`` is false."""
         if not self.use_images:
             return {}

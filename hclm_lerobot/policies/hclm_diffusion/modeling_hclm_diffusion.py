@@ -35,5 +35,7 @@ class HCLMDiffusionPolicy(DiffusionPolicy):
                 normalisation lives in the processors.
         """
         if not isinstance(config, HCLMDiffusionConfig):
-            raise ConfigError(f"{type(self).__name__} needs an HCLMDiffusionConfig, got {type(config).__name__}.")
+            raise ConfigError(
+                f"{type(self).__name__} needs an HCLMDiffusionConfig, got {type(config).__name__}."
+            )
         super().__init__(config, **kwargs)

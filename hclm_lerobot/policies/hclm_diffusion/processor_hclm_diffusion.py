@@ -42,7 +42,6 @@ from lerobot.processor import (
 from lerobot.processor.pipeline import PolicyActionProcessorStep, ProcessorStep, ProcessorStepRegistry
 
 from hclm_lerobot.datasets.schema import (
-    FRAMES,
     GRIPPER_INDICES,
     OBS_ENV_STATE,
     OBS_ENV_STATE_WORLD,
@@ -55,6 +54,7 @@ from hclm_lerobot.datasets.schema import (
     frame_key_map,
 )
 from hclm_lerobot.errors import ActionError, ConfigError, DatasetError
+from hclm_lerobot.geometry.canonical import Frame
 
 from .configuration_hclm_diffusion import HCLMDiffusionConfig
 
@@ -62,7 +62,11 @@ __all__ = [
     "HCLMBinarizeGripperProcessorStep",
     "HCLMNormalizeQuaternionsProcessorStep",
     "HCLMSelectFrameProcessorStep",
+    "binarize_grippers",
+    "bw_chunk_to_world",
+    "frame_dataset_stats",
     "make_hclm_diffusion_pre_post_processors",
+    "normalize_quaternions",
 ]
 
 _QUAT_EPS = 1e-8  # below this norm a predicted quaternion is replaced by the identity
@@ -70,7 +74,9 @@ _QUAT_EPS = 1e-8  # below this norm a predicted quaternion is replaced by the id
 _FRAME_CONSISTENCY_TOL = 1e-3  # [m] for positions, [-] for rotation-matrix entries
 
 
-# --- Quaternion helpers on torch tensors (w, x, y, z), batched over leading dims. -----------------
+# --- Quaternion helpers on torch tensors, batched over leading dims. ---------------------------
+# Same conventions as hclm_lerobot.geometry.se3 (w, x, y, z; Hamilton), which works on numpy;
+# these run inside the pipelines on (possibly GPU) tensors.
 def _quat_mul(a: Tensor, b: Tensor) -> Tensor:
     """Hamilton product ``a ⊗ b``; ``(..., 4)`` x ``(..., 4)`` -> ``(..., 4)``."""
     aw, ax, ay, az = a.unbind(-1)
@@ -132,7 +138,8 @@ def binarize_grippers(action: Tensor, threshold: float) -> Tensor:
 def _check_action(action: Tensor) -> None:
     if action.shape[-1:] != (STATE_DIM,):
         raise ActionError(
-            f"A dual-robot action has {STATE_DIM} floats in its last dimension, got shape {tuple(action.shape)}."
+            f"A dual-robot action has {STATE_DIM} floats in its last dimension, "
+            f"got shape {tuple(action.shape)}."
         )
 
 
@@ -157,7 +164,9 @@ def bw_chunk_to_world(
     """
     _check_action(action_bw)
     if action_bw.ndim not in (2, 3):
-        raise DatasetError(f"Expected an action of shape (B, H, 16) or (B, 16), got {tuple(action_bw.shape)}.")
+        raise DatasetError(
+            f"Expected an action of shape (B, H, 16) or (B, 16), got {tuple(action_bw.shape)}."
+        )
 
     def now(x: Tensor, name: str, width: int) -> Tensor:
         if x.shape[-1] != width or x.ndim not in (2, 3) or x.shape[0] != action_bw.shape[0]:
@@ -213,17 +222,16 @@ class HCLMSelectFrameProcessorStep(ProcessorStep):
     frame: str = "BW"
 
     def __post_init__(self) -> None:
-        if self.frame not in FRAMES:
-            raise ConfigError(f"{self.frame=} must be one of {FRAMES}.")
+        self.frame = Frame.parse(self.frame).name  # "BW" | "W"; ConfigError otherwise
 
     def __call__(self, transition: EnvTransition) -> EnvTransition:
-        if self.frame == "BW":
+        if self.frame == Frame.BW.name:
             return transition
         new = transition.copy()
         obs = dict(new.get(TransitionKey.OBSERVATION) or {})
         action = new.get(TransitionKey.ACTION)
         dual_frame = OBS_STATE_WORLD in obs
-        if action is not None and isinstance(action, Tensor):
+        if isinstance(action, Tensor):
             missing = [k for k in (OBS_STATE, OBS_STATE_WORLD, OBS_T_WORLD_REF) if k not in obs]
             if missing:
                 raise DatasetError(
@@ -306,7 +314,7 @@ def frame_dataset_stats(
     Raises:
         DatasetError: a "W" config and statistics without the world-frame keys.
     """
-    if dataset_stats is None or config.frame == "BW":
+    if dataset_stats is None or config.frame == Frame.BW.name:
         return dataset_stats
     stats = dict(dataset_stats)
     needed = {OBS_STATE, "action"} | ({OBS_ENV_STATE} if config.env_state_feature is not None else set())
@@ -315,7 +323,8 @@ def frame_dataset_stats(
             stats[dst] = dataset_stats[src]
         elif dst in needed:
             raise DatasetError(
-                f"The dataset statistics have no '{src}'; a '{config.frame}' policy normalises '{dst}' with them."
+                f"The dataset statistics have no '{src}'; a '{config.frame}' policy normalises "
+                f"'{dst}' with them."
             )
     return stats
 

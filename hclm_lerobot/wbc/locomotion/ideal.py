@@ -1,10 +1,11 @@
-"""``ideal`` locomotion: a kinematic servo moves the trunk along the commanded twist.
+"""``ideal`` locomotion: a servo moves the trunk along the commanded twist, legs in stance.
 
-For fast data generation. At every physics step the planar pose integrates the (slewed)
-command, ``x += R(ψ) (vx, vy) Δt``, ``ψ += ωz Δt``; the trunk is held level at its standing
-height (plus a small clearance so the stance feet do not drag) and its free-joint velocity is
-set to the commanded twist. The legs are PD-held in the default stance. External pushes do
-not move an ideal base: use the legged mode for robustness studies.
+For fast data generation. A mocap target integrates the (slewed) planar command at every physics
+step, ``x += R(ψ) (vx, vy) Δt``, ``ψ += ωz Δt``, at the trunk's standing height (plus a small
+clearance so the stance feet do not drag), level; an equality weld (MuJoCo soft constraint)
+holds the trunk on it. Being a constraint rather than a state overwrite, it keeps the dynamics
+of the arm and of grasped objects consistent. The legs are PD-held in the default stance.
+External pushes barely move an ideal base: use the legged mode for robustness studies.
 """
 
 from __future__ import annotations
@@ -39,7 +40,8 @@ class IdealLocomotion:
         self._yaw = float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
         self._twist_cmd = np.zeros(3)
         self._twist = np.zeros(3)
-        self._robot_mass = float(self.scene.model.body_subtreemass[h.trunk_body])
+        self._write_target()
+        d.eq_active[h.ideal_weld] = 1
 
     @property
     def commanded_twist(self) -> np.ndarray:
@@ -54,7 +56,8 @@ class IdealLocomotion:
         self._twist_cmd = np.clip(twist, -MAX_TWIST, MAX_TWIST)
 
     def substep(self) -> None:
-        d, h, dt = self.scene.data, self.handles, self._dt
+        h, dt = self.handles, self._dt
+        d = self.scene.data
         # Same slew as the legged mode, spread over its 20 ms tick.
         slew = np.array(self.config.command_slew) * dt / self.config.policy_dt_s
         self._twist += np.clip(self._twist_cmd - self._twist, -slew, slew)
@@ -63,19 +66,16 @@ class IdealLocomotion:
         v_world = np.array([c * vx - s * vy, s * vx + c * vy])
         self._xy += v_world * dt
         self._yaw += wz * dt
-        d.qpos[h.base_qpos : h.base_qpos + 3] = [self._xy[0], self._xy[1], self._z]
-        d.qpos[h.base_qpos + 3 : h.base_qpos + 7] = [np.cos(self._yaw / 2), 0.0, 0.0, np.sin(self._yaw / 2)]
-        d.qvel[h.base_dof : h.base_dof + 6] = [v_world[0], v_world[1], 0.0, 0.0, 0.0, wz]
-        # Hold the whole robot's weight at its centre of mass, so the free joint's dynamics see a
-        # supported trunk (its pose is overwritten anyway; this keeps accelerations, and hence the
-        # wrist F/T readings, those of a robot standing still or moving smoothly).
-        weight = self._robot_mass * -self.scene.model.opt.gravity
-        lever = d.subtree_com[h.trunk_body] - d.xipos[h.trunk_body]
-        d.xfrc_applied[h.trunk_body, :3] = weight
-        d.xfrc_applied[h.trunk_body, 3:] = np.cross(lever, weight)
+        self._write_target()
         q, qd = d.qpos[h.leg_qpos], d.qvel[h.leg_dof]
         tau = STANCE_KP_NM_PER_RAD * (DEFAULT_POSE_MJCF - q) - STANCE_KD_NMS_PER_RAD * qd
         d.ctrl[h.leg_actuators] = np.clip(tau, -h.leg_torque_limit, h.leg_torque_limit)
+
+
+    def _write_target(self) -> None:
+        d, h = self.scene.data, self.handles
+        d.mocap_pos[h.ideal_mocap] = [self._xy[0], self._xy[1], self._z]
+        d.mocap_quat[h.ideal_mocap] = [np.cos(self._yaw / 2), 0.0, 0.0, np.sin(self._yaw / 2)]
 
 
 # The default pose is the same for every leg, so the MJCF order equals the policy order here.

@@ -1,0 +1,199 @@
+"""Task framework: scenarios, seeded layouts (nominal / arbitrary), outcomes, scripted experts.
+
+A scenario places robots, tables and props from a seeded RNG (``initialize_episode``), says
+what the policy may observe about objects (``environment_state``), judges the episode
+(``evaluate``) and provides a scripted expert that emits 20 Hz waypoints in the policy's action
+space: both arms' absolute EE poses (world frame here; the session maps them to the frame in
+use) and binary gripper commands.
+
+Orientation ``nominal`` randomises placements within stated ranges around a nominal layout;
+``arbitrary`` further applies one global rigid transform ``g`` — a yaw uniform in [−π, π) and a
+planar translation uniform in ``±ARBITRARY_TRANSLATION_M`` — to the whole layout (robots,
+tables, props, targets).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import NamedTuple
+
+import numpy as np
+
+from hclm_lerobot.errors import ConfigError
+from hclm_lerobot.geometry import quat_from_yaw, quat_mul, slerp
+
+ARBITRARY_TRANSLATION_M = 1.5
+
+
+class Orientation(str, Enum):
+    NOMINAL = "nominal"
+    ARBITRARY = "arbitrary"
+
+    @classmethod
+    def parse(cls, value: "str | Orientation") -> "Orientation":
+        try:
+            return cls(value.value if isinstance(value, cls) else str(value).lower())
+        except ValueError as exc:
+            raise ConfigError(f"unknown orientation {value!r}; choose one of {[o.value for o in cls]}") from exc
+
+
+class FailureReason(str, Enum):
+    TIMEOUT = "timeout"
+    DROP = "drop"
+    COLLISION = "collision"
+    FALL = "fall"
+    SIM_ERROR = "sim_error"
+
+
+class Outcome(NamedTuple):
+    done: bool
+    success: bool
+    reason: str | None  # a FailureReason value when done and not successful
+
+
+@dataclass(frozen=True)
+class PlanarTransform:
+    """The global layout transform ``g``: ``p' = Rz(yaw) p + t`` (planar), ``ψ' = ψ + yaw``."""
+
+    yaw_rad: float = 0.0
+    translation_m: tuple[float, float] = (0.0, 0.0)
+
+    def point(self, p: np.ndarray) -> np.ndarray:
+        p = np.asarray(p, dtype=float)
+        c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
+        out = p.copy()
+        out[..., 0] = c * p[..., 0] - s * p[..., 1] + self.translation_m[0]
+        out[..., 1] = s * p[..., 0] + c * p[..., 1] + self.translation_m[1]
+        return out
+
+    def direction(self, v: np.ndarray) -> np.ndarray:
+        v = np.asarray(v, dtype=float)
+        c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
+        out = v.copy()
+        out[..., 0] = c * v[..., 0] - s * v[..., 1]
+        out[..., 1] = s * v[..., 0] + c * v[..., 1]
+        return out
+
+    def yaw(self, psi: float) -> float:
+        return float(psi + self.yaw_rad)
+
+    def quat(self, q: np.ndarray) -> np.ndarray:
+        return quat_mul(quat_from_yaw(self.yaw_rad), q)
+
+
+def sample_transform(rng: np.random.Generator, orientation: Orientation) -> PlanarTransform:
+    if orientation is Orientation.NOMINAL:
+        return PlanarTransform()
+    return PlanarTransform(
+        float(rng.uniform(-math.pi, math.pi)),
+        tuple(rng.uniform(-ARBITRARY_TRANSLATION_M, ARBITRARY_TRANSLATION_M, size=2).tolist()),
+    )
+
+
+def min_jerk(s: float) -> float:
+    """Minimum-jerk time scaling ``10 s³ − 15 s⁴ + 6 s⁵`` on [0, 1]."""
+    s = min(max(s, 0.0), 1.0)
+    return s * s * s * (10 - 15 * s + 6 * s * s)
+
+
+class Pose(NamedTuple):
+    pos: np.ndarray  # (3,)
+    quat: np.ndarray  # (4,)
+
+
+def interpolate_pose(a: Pose, b: Pose, s: float) -> Pose:
+    return Pose((1 - s) * a.pos + s * b.pos, slerp(a.quat, b.quat, s))
+
+
+@dataclass
+class Segment:
+    """One phase of a scripted expert for both arms.
+
+    ``targets(ctx)`` returns the two end poses; with ``track`` it is re-evaluated every step
+    (follow a moving object), otherwise once at the segment's start. The waypoint moves from the
+    previous segment's end poses to the targets with a minimum-jerk profile over ``duration_s``,
+    then holds. ``shared`` names the prop both grippers hold during the segment (admittance on).
+    ``done(ctx)`` may end the segment early once the profile has finished (``min`` wait).
+    """
+
+    name: str
+    duration_s: float
+    targets: Callable[["ExpertContext"], tuple[Pose, Pose]]
+    gripper: tuple[float, float]
+    track: bool = False
+    shared: str | None = None
+    hold_s: float = 0.0
+
+
+@dataclass
+class ExpertContext:
+    """What a scripted expert may look at: privileged world-frame state of the session."""
+
+    time_s: float
+    ee: tuple[Pose, Pose]
+    base: tuple[Pose, Pose]
+    props: dict[str, Pose]
+    layout: "Layout"
+
+
+@dataclass
+class Layout:
+    """One episode's placements (world frame, after the global transform)."""
+
+    transform: PlanarTransform
+    base_xy_yaw: tuple[tuple[float, float, float], tuple[float, float, float]]
+    tables: dict[str, tuple[float, float, float]]  # name -> (x, y, yaw)
+    props: dict[str, Pose]
+    targets: dict[str, np.ndarray] = field(default_factory=dict)  # named world points
+
+
+class ScriptedExpert:
+    """Plays a list of :class:`Segment` s at the policy rate (see :class:`Segment`)."""
+
+    def __init__(self, segments: list[Segment], waypoint_dt_s: float = 0.05) -> None:
+        if not segments:
+            raise ConfigError("a scripted expert needs at least one segment")
+        self.segments = segments
+        self.dt = waypoint_dt_s
+        self.reset()
+
+    def reset(self) -> None:
+        self._index = 0
+        self._t_in = 0.0
+        self._start: tuple[Pose, Pose] | None = None
+        self._end: tuple[Pose, Pose] | None = None
+
+    @property
+    def finished(self) -> bool:
+        return self._index >= len(self.segments)
+
+    @property
+    def segment(self) -> Segment:
+        return self.segments[min(self._index, len(self.segments) - 1)]
+
+    def act(self, ctx: ExpertContext) -> tuple[np.ndarray, np.ndarray, np.ndarray, str | None]:
+        """Next waypoint: (pos (2, 3), quat (2, 4), gripper (2,), shared prop or None)."""
+        if self._start is None:
+            self._start = ctx.ee
+        seg = self.segment
+        if self._end is None or (seg.track and not self.finished):
+            self._end = seg.targets(ctx)
+        s = min_jerk(self._t_in / seg.duration_s) if seg.duration_s > 0 else 1.0
+        poses = [interpolate_pose(self._start[i], self._end[i], s) for i in range(2)]
+        out = (
+            np.stack([p.pos for p in poses]),
+            np.stack([p.quat for p in poses]),
+            np.array(seg.gripper, dtype=float),
+            seg.shared,
+        )
+        if not self.finished:
+            self._t_in += self.dt
+            if self._t_in >= seg.duration_s + seg.hold_s - 1e-9:
+                self._start = self._end
+                self._end = None
+                self._t_in = 0.0
+                self._index += 1
+        return out

@@ -1,0 +1,111 @@
+"""The scenario contract and shared helpers (layout application, contacts, grasp poses)."""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+
+import numpy as np
+
+from hclm_lerobot.geometry import quat_from_yaw, quat_rotate
+from hclm_lerobot.sim import arena as arena_lib
+from hclm_lerobot.sim.scene import DualRobotScene
+from hclm_lerobot.tasks.base import ExpertContext, Layout, Orientation, Outcome, Pose, ScriptedExpert
+from hclm_lerobot.wbc.mpc import CircleObstacle
+
+# A table seen from above by the MPC: a circle of its half width (robots approach a long side).
+TABLE_KEEP_OUT_RADIUS_M = 0.22
+FLOOR_DROP_HEIGHT_M = 0.15  # a prop whose centre is below this lies on the floor
+
+
+def tool_quat(yaw_rad: float) -> np.ndarray:
+    """EE orientation with the tool (x) horizontal along ``yaw``, fingers closing horizontally."""
+    return quat_from_yaw(yaw_rad)
+
+
+def up_axis(quat: np.ndarray) -> np.ndarray:
+    return quat_rotate(quat, np.array([0.0, 0.0, 1.0]))
+
+
+class Scenario(ABC):
+    """One cooperative task: layout sampling, expert, success, failure reasons."""
+
+    name: str
+    arena: str
+    time_limit_s: float
+    env_state_props: tuple[str, ...]
+
+    @abstractmethod
+    def sample_layout(self, rng: np.random.Generator, orientation: Orientation) -> Layout: ...
+
+    @abstractmethod
+    def make_expert(self, layout: Layout) -> ScriptedExpert: ...
+
+    @abstractmethod
+    def success(self, scene: DualRobotScene, layout: Layout, expert_finished: bool) -> bool: ...
+
+    def drop(self, scene: DualRobotScene, layout: Layout) -> bool:
+        """Any of the task's props on the floor."""
+        return any(scene.prop_pose(p)[0][2] < FLOOR_DROP_HEIGHT_M for p in self.env_state_props)
+
+    def obstacles(self, layout: Layout) -> list[CircleObstacle]:
+        return [CircleObstacle(np.array(xy_yaw[:2]), TABLE_KEEP_OUT_RADIUS_M) for xy_yaw in layout.tables.values()]
+
+    @property
+    def env_state_dim(self) -> int:
+        return 7 * len(self.env_state_props)
+
+    # -- shared mechanics ----------------------------------------------------------------------
+    def apply_layout(self, scene: DualRobotScene, layout: Layout) -> None:
+        scene.reset(layout.base_xy_yaw)
+        for table, (x, y, yaw) in layout.tables.items():
+            scene.set_table_pose(table, x, y, yaw)
+        for prop, pose in layout.props.items():
+            scene.set_prop_pose(prop, pose.pos, pose.quat)
+        import mujoco
+
+        mujoco.mj_forward(scene.model, scene.data)
+
+    def evaluate(self, scene: DualRobotScene, layout: Layout, time_s: float, expert_finished: bool) -> Outcome:
+        if any(scene.fallen(i) for i in range(2)):
+            return Outcome(True, False, "fall")
+        if self.drop(scene, layout):
+            return Outcome(True, False, "drop")
+        if robot_collision(scene):
+            return Outcome(True, False, "collision")
+        if self.success(scene, layout, expert_finished):
+            return Outcome(True, True, None)
+        if time_s >= self.time_limit_s:
+            return Outcome(True, False, "timeout")
+        return Outcome(False, False, None)
+
+    def context(self, scene: DualRobotScene, layout: Layout, time_s: float) -> ExpertContext:
+        ee = tuple(Pose(*scene.ee_pose(i)) for i in range(2))
+        base = tuple(Pose(*scene.base_pose(i)) for i in range(2))
+        props = {p: Pose(*scene.prop_pose(p)) for p in arena_lib.PROPS}
+        return ExpertContext(time_s, ee, base, props, layout)  # type: ignore[arg-type]
+
+
+def robot_collision(scene: DualRobotScene) -> bool:
+    """A trunk or leg touching a table or the other robot (arms and grippers excluded)."""
+    m, d = scene.model, scene.data
+    tables = {m.geom(f"{t}_top").id for t in arena_lib.TASK_TABLES}
+    body_robot = {int(b): i for i, h in enumerate(scene.robots) for b in h.body_ids}
+    arm_geom_group = 1  # arm and gripper primitives render in group 1
+    for k in range(d.ncon):
+        c = d.contact[k]
+        g1, g2 = int(c.geom1), int(c.geom2)
+        r1 = body_robot.get(int(m.geom_bodyid[g1]))
+        r2 = body_robot.get(int(m.geom_bodyid[g2]))
+        legs1 = r1 is not None and m.geom_group[g1] != arm_geom_group
+        legs2 = r2 is not None and m.geom_group[g2] != arm_geom_group
+        if (legs1 and g2 in tables) or (legs2 and g1 in tables):
+            return True
+        if legs1 and legs2 and r1 != r2:
+            return True
+    return False
+
+
+def grasp_yaw_toward(src_xy: np.ndarray, dst_xy: np.ndarray) -> float:
+    d = np.asarray(dst_xy) - np.asarray(src_xy)
+    return math.atan2(d[1], d[0])

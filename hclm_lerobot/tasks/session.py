@@ -1,0 +1,181 @@
+"""A running episode: scene + whole-body controller + scenario + canonical frame.
+
+This is the contract the LeRobot robot, teleoperator and env plugins stand on. Everything here
+is world-frame; :attr:`Session.canonical` (``T_ref = T_wb1(0)``) maps to the policy's frame.
+
+One :meth:`Session.step` is one policy period (50 ms = 5 WBC ticks = 50 physics steps).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from hclm_lerobot.errors import ConfigError, SimulationError
+from hclm_lerobot.geometry import CanonicalFrame
+from hclm_lerobot.sim.camera import FisheyeConfig
+from hclm_lerobot.sim.scene import DualRobotScene, SceneConfig
+from hclm_lerobot.tasks.base import Orientation, Outcome
+from hclm_lerobot.tasks.registry import make_scenario
+from hclm_lerobot.wbc.controller import EETargets, TickInfo, WBCConfig, WholeBodyController
+from hclm_lerobot.wbc.locomotion import LocomotionConfig, LocomotionMode
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    task: str = "handover_kitchen"
+    orientation: str = "nominal"
+    seed: int = 0
+    locomotion: str = "legged"
+    camera_height: int = 128
+    camera_width: int = 128
+    render_cameras: bool = True
+    admittance: bool = True
+    wbc: WBCConfig | None = None
+
+    def __post_init__(self) -> None:
+        make_scenario(self.task)  # validates the name
+        Orientation.parse(self.orientation)
+        LocomotionMode.parse(self.locomotion)
+        FisheyeConfig(height=self.camera_height, width=self.camera_width)
+
+
+class Observation(NamedTuple):
+    """World-frame observation of both robots (privileged object poses included)."""
+
+    ee_pos: np.ndarray  # (2, 3)
+    ee_quat: np.ndarray  # (2, 4)
+    gripper: np.ndarray  # (2,) commanded state 0/1
+    gripper_opening_m: np.ndarray  # (2,)
+    base_pos: np.ndarray  # (2, 3)
+    base_quat: np.ndarray  # (2, 4)
+    env_state: np.ndarray  # (7 k,) pose of each task prop: pos + quat
+    images: tuple[np.ndarray, np.ndarray] | None  # wrist fisheye images (h, w, 3) uint8
+
+
+class Session:
+    """One scenario episode after another on one scene (see the module docstring)."""
+
+    def __init__(self, config: SessionConfig | None = None) -> None:
+        self.config = config or SessionConfig()
+        cfg = self.config
+        self.scenario = make_scenario(cfg.task)
+        self.orientation = Orientation.parse(cfg.orientation)
+        scene_cfg = SceneConfig(arena=self.scenario.arena, camera=FisheyeConfig(height=cfg.camera_height, width=cfg.camera_width))
+        self.scene = DualRobotScene(scene_cfg)
+        wbc = cfg.wbc or WBCConfig()
+        from dataclasses import replace
+
+        wbc = replace(
+            wbc,
+            locomotion=replace(wbc.locomotion, mode=LocomotionMode.parse(cfg.locomotion)),
+            admittance=replace(wbc.admittance, enabled=cfg.admittance),
+        )
+        self.wbc_config = wbc
+        self.controller: WholeBodyController | None = None
+        self.layout = None
+        self.expert = None
+        self.time_s = 0.0
+        self.outcome = Outcome(False, False, None)
+        self.last_gripper = np.zeros(2)
+        self.tick_log: list[TickInfo] = []
+        self._rng = np.random.default_rng(cfg.seed)
+        self.episode_seed = cfg.seed
+
+    # -- episodes ------------------------------------------------------------------------------
+    def reset(self, seed: int | None = None) -> Observation:
+        """New episode: sample a layout (seeded), place everything, let the robots settle."""
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+            self.episode_seed = seed
+        self.layout = self.scenario.sample_layout(self._rng, self.orientation)
+        self.scenario.apply_layout(self.scene, self.layout)
+        if self.controller is None:
+            self.controller = WholeBodyController(self.scene, self.wbc_config)
+        self.controller.set_obstacles(self.scenario.obstacles(self.layout))
+        self.controller.reset()
+        # Settle on the legs holding the initial EE poses (0.5 s), then start the clock.
+        for _ in range(50):
+            self.controller.tick()
+        self.controller.reset()
+        self.expert = self.scenario.make_expert(self.layout)
+        self.time_s = 0.0
+        self.outcome = Outcome(False, False, None)
+        self.last_gripper = np.zeros(2)
+        self.tick_log = []
+        base_pos, base_quat = self.scene.base_pose(0)
+        self.canonical = CanonicalFrame.from_base_pose(base_pos, base_quat)
+        return self.observe()
+
+    def observe(self, render: bool | None = None) -> Observation:
+        s = self.scene
+        ee = [s.ee_pose(i) for i in range(2)]
+        base = [s.base_pose(i) for i in range(2)]
+        env = np.concatenate([np.concatenate(s.prop_pose(p)) for p in self.scenario.env_state_props])
+        render = self.config.render_cameras if render is None else render
+        images = (s.render_wrist(0), s.render_wrist(1)) if render else None
+        return Observation(
+            np.stack([e[0] for e in ee]),
+            np.stack([e[1] for e in ee]),
+            self.last_gripper.copy(),
+            np.array([s.gripper_opening(i) for i in range(2)]),
+            np.stack([b[0] for b in base]),
+            np.stack([b[1] for b in base]),
+            env,
+            images,
+        )
+
+    def expert_action(self) -> EETargets:
+        """The scripted expert's next world-frame waypoint (advances the expert)."""
+        if self.expert is None:
+            raise ConfigError("call reset() before expert_action()")
+        ctx = self.scenario.context(self.scene, self.layout, self.time_s)
+        pos, quat, grip, _shared = self.expert.act(ctx)
+        return EETargets(pos, quat, grip)
+
+    def step(self, pos_world, quat_world, gripper, shared_object: str | None = None) -> EETargets:
+        """Apply one waypoint (world frame) for one policy period; returns the applied targets.
+
+        Bad targets raise :class:`~hclm_lerobot.errors.ActionError` before anything changes.
+        ``shared_object`` turns the admittance on while both grippers are closed; by default
+        it is inferred: both closed with the task's first prop between the two EEs.
+        """
+        if self.controller is None:
+            raise ConfigError("call reset() before step()")
+        applied = self.controller.set_targets(pos_world, quat_world, gripper)
+        self.last_gripper = applied.gripper.copy()
+        self.controller.shared_object = shared_object if shared_object is not None else self._infer_shared(applied)
+        try:
+            self.tick_log.extend(self.controller.run_waypoint())
+        except SimulationError:
+            self.outcome = Outcome(True, False, "sim_error")
+            raise
+        self.time_s += self.controller.config.waypoint_dt_s
+        self.outcome = self.scenario.evaluate(self.scene, self.layout, self.time_s, self.expert is not None and self.expert.finished)
+        return applied
+
+    def _infer_shared(self, applied: EETargets) -> str | None:
+        if not np.all(applied.gripper > 0.5):
+            return None
+        ee = np.stack([self.scene.ee_pose(i)[0] for i in range(2)])
+        for prop in self.scenario.env_state_props:
+            p = self.scene.prop_pose(prop)[0]
+            if np.all(np.linalg.norm(ee - p, axis=1) < 0.6):
+                return prop
+        return None
+
+    def close(self) -> None:
+        self.scene.close()
+
+
+def run_expert_episode(session: Session, seed: int, on_step=None) -> Outcome:
+    """Reset with ``seed`` and let the scripted expert act until the episode ends."""
+    session.reset(seed)
+    while not session.outcome.done:
+        act = session.expert_action()
+        session.step(act.pos, act.quat, act.gripper)
+        if on_step is not None:
+            on_step(session, act)
+    return session.outcome
