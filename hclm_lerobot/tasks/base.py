@@ -137,6 +137,7 @@ class ExpertContext:
     base: tuple[Pose, Pose]
     props: dict[str, Pose]
     layout: "Layout"
+    prev: tuple[Pose, Pose] | None = None  # the previous segment's end targets (hold these, not ee)
 
 
 @dataclass
@@ -178,6 +179,7 @@ class ScriptedExpert:
         """Next waypoint: (pos (2, 3), quat (2, 4), gripper (2,), shared prop or None)."""
         if self._start is None:
             self._start = ctx.ee
+        ctx.prev = self._start
         seg = self.segment
         if self._end is None or (seg.track and not self.finished):
             self._end = seg.targets(ctx)

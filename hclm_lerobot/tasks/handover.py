@@ -74,7 +74,7 @@ class DynamicHandover(Scenario):
             return ctx.props["bottle"].pos
 
         def hold(i):
-            return lambda ctx: ctx.ee[i]
+            return lambda ctx: ctx.prev[i]
 
         def a_pick(offset_back: float, dz: float):
             return lambda ctx: Pose(bottle(ctx) - offset_back * x_dir + (GRASP_LOW_DZ + dz) * z, tool_quat(yaw_a_pick))
@@ -92,23 +92,23 @@ class DynamicHandover(Scenario):
         segs = [
             Segment("A_pregrasp", 3.0, lambda c: (a_pick(APPROACH_M, 0.0)(c), hold(1)(c)), (open_, open_)),
             Segment("A_grasp", 1.5, lambda c: (a_pick(0.0, 0.0)(c), hold(1)(c)), (open_, open_)),
-            Segment("A_close", 0.8, lambda c: (c.ee[0], c.ee[1]), (closed, open_)),
-            Segment("A_lift", 1.0, lambda c: (Pose(c.ee[0].pos + 0.12 * z, c.ee[0].quat), standby_b), (closed, open_)),
+            Segment("A_close", 0.8, lambda c: c.prev, (closed, open_)),
+            Segment("A_lift", 1.0, lambda c: (Pose(c.prev[0].pos + 0.12 * z, c.prev[0].quat), standby_b), (closed, open_)),
             Segment("A_to_M", 4.0, lambda c: (a_at_m(0.0), standby_b), (closed, open_), hold_s=0.5),
             Segment("B_pregrasp", 2.0, lambda c: (a_at_m(0.4 * HANDOVER_DRIFT_M), b_at_bottle(APPROACH_M)(c)), (closed, open_), track=True),
             Segment("B_grasp", 1.5, lambda c: (a_at_m(0.7 * HANDOVER_DRIFT_M), b_at_bottle(0.0)(c)), (closed, open_), track=True),
-            Segment("B_close", 0.8, lambda c: (c.ee[0], c.ee[1]), (closed, closed), shared="bottle"),
-            Segment("A_open", 0.6, lambda c: (c.ee[0], c.ee[1]), (open_, closed)),
+            Segment("B_close", 0.8, lambda c: c.prev, (closed, closed), shared="bottle"),
+            Segment("A_open", 0.6, lambda c: c.prev, (open_, closed)),
             Segment(
                 "A_retreat",
                 1.5,
-                lambda c: (Pose(c.ee[0].pos - 0.15 * y_dir - 0.03 * z, c.ee[0].quat), Pose(c.ee[1].pos + 0.08 * z, c.ee[1].quat)),
+                lambda c: (Pose(c.prev[0].pos - 0.15 * y_dir - 0.03 * z, c.prev[0].quat), Pose(c.prev[1].pos + 0.08 * z, c.prev[1].quat)),
                 (open_, closed),
             ),
-            Segment("B_to_place", 4.5, lambda c: (c.ee[0], place_b(0.08)), (open_, closed)),
-            Segment("B_lower", 1.5, lambda c: (c.ee[0], place_b(0.005)), (open_, closed), hold_s=0.3),
-            Segment("B_open", 0.6, lambda c: (c.ee[0], c.ee[1]), (open_, open_)),
-            Segment("B_retreat", 1.5, lambda c: (c.ee[0], Pose(c.ee[1].pos - APPROACH_M * x_dir + 0.06 * z, c.ee[1].quat)), (open_, open_), hold_s=0.5),
+            Segment("B_to_place", 4.5, lambda c: (c.prev[0], place_b(0.08)), (open_, closed)),
+            Segment("B_lower", 1.5, lambda c: (c.prev[0], place_b(-0.01)), (open_, closed), hold_s=0.3),
+            Segment("B_open", 0.6, lambda c: c.prev, (open_, open_)),
+            Segment("B_retreat", 1.5, lambda c: (c.prev[0], Pose(c.prev[1].pos - APPROACH_M * x_dir + 0.06 * z, c.prev[1].quat)), (open_, open_), hold_s=0.5),
         ]
         return ScriptedExpert(segs)
 

@@ -70,8 +70,8 @@ class WBCConfig:
     waypoint_dt_s: float = 0.05
     mpc_period_ticks: int = 2
     use_mpc: bool = True
-    ee_pos_gain_1_s: float = 8.0
-    ee_rot_gain_1_s: float = 5.0
+    ee_pos_gain_1_s: float = 4.0
+    ee_rot_gain_1_s: float = 3.0
     ee_weight: float = 10.0
     ee_rot_weight: float = 2.0
     base_weight: float = 1.0
@@ -79,7 +79,9 @@ class WBCConfig:
     posture_gain_1_s: float = 1.0
     q_nominal_rad: tuple[float, ...] = field(default_factory=lambda: tuple(arx.Q_NOMINAL.tolist()))
     arm_leash_rad: float = 0.15
-    compensate_base_motion: bool = True
+    compensate_base_motion: bool = False  # feed measured base velocity forward (noisy on legs)
+    # With False the EE task acts on the arm only and the base follows the MPC reference alone.
+    ee_task_moves_base: bool = True
     qp_dcbf_gamma_per_tick: float = 0.05
     qp: VelocityQPConfig = field(default_factory=VelocityQPConfig)
     mpc: MPCConfig = field(default_factory=MPCConfig)
@@ -251,6 +253,7 @@ class WholeBodyController:
         for i in range(N_ROBOTS):
             ee = ee_now[i]
             jac = self.kin[i].ee_jacobian()
+            jac_task = jac if cfg.ee_task_moves_base else np.concatenate([np.zeros((6, 6)), jac[:, 6:]], axis=1)
             p_star = target.pos[i] + self._adm_offset[i, :3]
             err_p = p_star - ee.pos
             err_r = quat_error_rotvec(target.quat[i], ee.quat) + self._adm_offset[i, 3:]
@@ -259,7 +262,7 @@ class WholeBodyController:
             )
             w_ee = np.array([cfg.ee_weight] * 3 + [cfg.ee_rot_weight] * 3)
             tasks = [
-                Task("ee", np.sqrt(w_ee)[:, None] * jac, np.sqrt(w_ee) * e_ee, 1.0),
+                Task("ee", np.sqrt(w_ee)[:, None] * jac_task, np.sqrt(w_ee) * e_ee, 1.0),
                 base_velocity_task(np.array([self._base_ref[i][0], self._base_ref[i][1], 0, 0, 0, self._base_ref[i][2]]), cfg.base_weight),
                 posture_task(q_arm[i], self._q_nom, cfg.posture_gain_1_s, cfg.posture_weight),
             ]
