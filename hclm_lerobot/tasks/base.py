@@ -126,6 +126,10 @@ class Segment:
     track: bool = False
     shared: str | None = None
     hold_s: float = 0.0
+    # After the profile (and hold), keep holding until every EE is within this distance [m] of
+    # its target, for at most ``settle_max_s`` (a closed-loop wait; None: no wait).
+    settle_tol_m: float | None = None
+    settle_max_s: float = 2.0
 
 
 @dataclass
@@ -154,9 +158,12 @@ class Layout:
 class ScriptedExpert:
     """Plays a list of :class:`Segment` s at the policy rate (see :class:`Segment`)."""
 
-    def __init__(self, segments: list[Segment], waypoint_dt_s: float = 0.05) -> None:
+    def __init__(self, segments: list[Segment], waypoint_dt_s: float = 0.05, time_scale: float = 1.0) -> None:
         if not segments:
             raise ConfigError("a scripted expert needs at least one segment")
+        if not 0.25 <= time_scale <= 4.0:
+            raise ConfigError(f"{time_scale=} must be in [0.25, 4]")
+        self.time_scale = time_scale
         self.segments = segments
         self.dt = waypoint_dt_s
         self.reset()
@@ -183,7 +190,8 @@ class ScriptedExpert:
         seg = self.segment
         if self._end is None or (seg.track and not self.finished):
             self._end = seg.targets(ctx)
-        s = min_jerk(self._t_in / seg.duration_s) if seg.duration_s > 0 else 1.0
+        duration = seg.duration_s * self.time_scale
+        s = min_jerk(self._t_in / duration) if duration > 0 else 1.0
         poses = [interpolate_pose(self._start[i], self._end[i], s) for i in range(2)]
         out = (
             np.stack([p.pos for p in poses]),
@@ -193,7 +201,12 @@ class ScriptedExpert:
         )
         if not self.finished:
             self._t_in += self.dt
-            if self._t_in >= seg.duration_s + seg.hold_s - 1e-9:
+            profile_done = self._t_in >= duration + seg.hold_s * self.time_scale - 1e-9
+            if profile_done and seg.settle_tol_m is not None:
+                err = max(float(np.linalg.norm(ctx.ee[i].pos - self._end[i].pos)) for i in range(2))
+                waited = self._t_in - duration - seg.hold_s * self.time_scale
+                profile_done = err <= seg.settle_tol_m or waited >= seg.settle_max_s
+            if profile_done:
                 self._start = self._end
                 self._end = None
                 self._t_in = 0.0

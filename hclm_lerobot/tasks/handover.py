@@ -61,7 +61,7 @@ class DynamicHandover(Scenario):
         targets = {"place": g.point(target), "handover": g.point(HANDOVER_POINT)}
         return Layout(g, base, tables, props, targets)  # type: ignore[arg-type]
 
-    def make_expert(self, layout: Layout) -> ScriptedExpert:
+    def make_expert(self, layout: Layout, time_scale: float = 1.0) -> ScriptedExpert:
         g = layout.transform
         yaw_a_pick, yaw_a_hand, yaw_b_hand, yaw_b_place = g.yaw(0.0), g.yaw(math.pi / 2), g.yaw(-math.pi / 2), g.yaw(0.0)
         x_dir = g.direction(np.array([1.0, 0.0, 0.0]))
@@ -90,13 +90,13 @@ class DynamicHandover(Scenario):
 
         open_, closed = 0.0, 1.0
         segs = [
-            Segment("A_pregrasp", 3.0, lambda c: (a_pick(APPROACH_M, 0.0)(c), hold(1)(c)), (open_, open_)),
-            Segment("A_grasp", 1.5, lambda c: (a_pick(0.0, 0.0)(c), hold(1)(c)), (open_, open_)),
+            Segment("A_pregrasp", 3.0, lambda c: (a_pick(APPROACH_M, 0.0)(c), hold(1)(c)), (open_, open_), settle_tol_m=0.015),
+            Segment("A_grasp", 1.5, lambda c: (a_pick(0.0, 0.0)(c), hold(1)(c)), (open_, open_), settle_tol_m=0.012),
             Segment("A_close", 0.8, lambda c: c.prev, (closed, open_)),
             Segment("A_lift", 1.0, lambda c: (Pose(c.prev[0].pos + 0.12 * z, c.prev[0].quat), standby_b), (closed, open_)),
             Segment("A_to_M", 4.0, lambda c: (a_at_m(0.0), standby_b), (closed, open_), hold_s=0.5),
-            Segment("B_pregrasp", 2.0, lambda c: (a_at_m(0.4 * HANDOVER_DRIFT_M), b_at_bottle(APPROACH_M)(c)), (closed, open_), track=True),
-            Segment("B_grasp", 1.5, lambda c: (a_at_m(0.7 * HANDOVER_DRIFT_M), b_at_bottle(0.0)(c)), (closed, open_), track=True),
+            Segment("B_pregrasp", 2.0, lambda c: (a_at_m(0.4 * HANDOVER_DRIFT_M), b_at_bottle(APPROACH_M)(c)), (closed, open_), track=True, settle_tol_m=0.015),
+            Segment("B_grasp", 1.5, lambda c: (a_at_m(0.7 * HANDOVER_DRIFT_M), b_at_bottle(0.0)(c)), (closed, open_), track=True, settle_tol_m=0.012),
             Segment("B_close", 0.8, lambda c: c.prev, (closed, closed), shared="bottle"),
             Segment("A_open", 0.6, lambda c: c.prev, (open_, closed)),
             Segment(
@@ -105,12 +105,12 @@ class DynamicHandover(Scenario):
                 lambda c: (Pose(c.prev[0].pos - 0.15 * y_dir - 0.03 * z, c.prev[0].quat), Pose(c.prev[1].pos + 0.08 * z, c.prev[1].quat)),
                 (open_, closed),
             ),
-            Segment("B_to_place", 4.5, lambda c: (c.prev[0], place_b(0.08)), (open_, closed)),
-            Segment("B_lower", 1.5, lambda c: (c.prev[0], place_b(-0.01)), (open_, closed), hold_s=0.3),
+            Segment("B_to_place", 4.5, lambda c: (c.prev[0], place_b(0.08)), (open_, closed), settle_tol_m=0.02),
+            Segment("B_lower", 1.5, lambda c: (c.prev[0], place_b(-0.01)), (open_, closed), hold_s=0.3, settle_tol_m=0.02),
             Segment("B_open", 0.6, lambda c: c.prev, (open_, open_)),
             Segment("B_retreat", 1.5, lambda c: (c.prev[0], Pose(c.prev[1].pos - APPROACH_M * x_dir + 0.06 * z, c.prev[1].quat)), (open_, open_), hold_s=0.5),
         ]
-        return ScriptedExpert(segs)
+        return ScriptedExpert(segs, time_scale=time_scale)
 
     def success(self, scene: DualRobotScene, layout: Layout, expert_finished: bool) -> bool:
         if not expert_finished:

@@ -39,7 +39,7 @@ class Scenario(ABC):
     def sample_layout(self, rng: np.random.Generator, orientation: Orientation) -> Layout: ...
 
     @abstractmethod
-    def make_expert(self, layout: Layout) -> ScriptedExpert: ...
+    def make_expert(self, layout: Layout, time_scale: float = 1.0) -> ScriptedExpert: ...
 
     @abstractmethod
     def success(self, scene: DualRobotScene, layout: Layout, expert_finished: bool) -> bool: ...
@@ -66,7 +66,9 @@ class Scenario(ABC):
 
         mujoco.mj_forward(scene.model, scene.data)
 
-    def evaluate(self, scene: DualRobotScene, layout: Layout, time_s: float, expert_finished: bool) -> Outcome:
+    def evaluate(
+        self, scene: DualRobotScene, layout: Layout, time_s: float, expert_finished: bool, time_limit_s: float | None = None
+    ) -> Outcome:
         if any(scene.fallen(i) for i in range(2)):
             return Outcome(True, False, "fall")
         if self.drop(scene, layout):
@@ -75,7 +77,7 @@ class Scenario(ABC):
             return Outcome(True, False, "collision")
         if self.success(scene, layout, expert_finished):
             return Outcome(True, True, None)
-        if time_s >= self.time_limit_s:
+        if time_s >= (self.time_limit_s if time_limit_s is None else time_limit_s):
             return Outcome(True, False, "timeout")
         return Outcome(False, False, None)
 

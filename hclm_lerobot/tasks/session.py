@@ -20,7 +20,9 @@ from hclm_lerobot.sim.scene import DualRobotScene, SceneConfig
 from hclm_lerobot.tasks.base import Orientation, Outcome
 from hclm_lerobot.tasks.registry import make_scenario
 from hclm_lerobot.wbc.controller import EETargets, TickInfo, WBCConfig, WholeBodyController
-from hclm_lerobot.wbc.locomotion import LocomotionConfig, LocomotionMode
+from hclm_lerobot.wbc.locomotion import LocomotionMode
+
+LEGGED_EXPERT_TIME_SCALE = 1.4
 
 
 @dataclass(frozen=True)
@@ -34,6 +36,8 @@ class SessionConfig:
     render_cameras: bool = True
     admittance: bool = True
     wbc: WBCConfig | None = None
+    # Scripted-expert slow-down; None: 1.0 with ideal locomotion, 1.4 on the legs.
+    expert_time_scale: float | None = None
 
     def __post_init__(self) -> None:
         make_scenario(self.task)  # validates the name
@@ -74,6 +78,9 @@ class Session:
             admittance=replace(wbc.admittance, enabled=cfg.admittance),
         )
         self.wbc_config = wbc
+        legged = LocomotionMode.parse(cfg.locomotion) is LocomotionMode.LEGGED
+        self.expert_time_scale = cfg.expert_time_scale or (LEGGED_EXPERT_TIME_SCALE if legged else 1.0)
+        self.time_limit_s = self.scenario.time_limit_s * self.expert_time_scale
         self.controller: WholeBodyController | None = None
         self.layout = None
         self.expert = None
@@ -100,7 +107,7 @@ class Session:
         for _ in range(50):
             self.controller.tick()
         self.controller.reset()
-        self.expert = self.scenario.make_expert(self.layout)
+        self.expert = self.scenario.make_expert(self.layout, time_scale=self.expert_time_scale)
         self.time_s = 0.0
         self.outcome = Outcome(False, False, None)
         self.last_gripper = np.zeros(2)
@@ -153,7 +160,9 @@ class Session:
             self.outcome = Outcome(True, False, "sim_error")
             raise
         self.time_s += self.controller.config.waypoint_dt_s
-        self.outcome = self.scenario.evaluate(self.scene, self.layout, self.time_s, self.expert is not None and self.expert.finished)
+        self.outcome = self.scenario.evaluate(
+            self.scene, self.layout, self.time_s, self.expert is not None and self.expert.finished, self.time_limit_s
+        )
         return applied
 
     def _infer_shared(self, applied: EETargets) -> str | None:

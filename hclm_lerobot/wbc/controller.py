@@ -32,6 +32,7 @@ import numpy as np
 
 from hclm_lerobot.errors import ActionError, ConfigError, SolverError
 from hclm_lerobot.geometry import (
+    OnlineLowPass,
     quat_error_rotvec,
     quat_normalize,
     quat_to_matrix,
@@ -83,6 +84,13 @@ class WBCConfig:
     # With False the EE task acts on the arm only and the base follows the MPC reference alone.
     ee_task_moves_base: bool = True
     qp_dcbf_gamma_per_tick: float = 0.05
+    # The MPC's base reference is low-passed [Hz]; the twist sent to the legs has a deadband
+    # (vx, vy [m/s], ωz [rad/s]) so a robot doing fine manipulation stands instead of stepping.
+    base_cmd_cutoff_hz: float = 2.0
+    base_cmd_deadband: tuple[float, float, float] = (0.03, 0.03, 0.05)
+    # Half-width of the band (vx, vy [m/s], ωz [rad/s]) around the filtered MPC reference in which
+    # the QP may choose the base twist; None lets the QP move the base freely.
+    base_freedom: tuple[float, float, float] | None = (0.05, 0.05, 0.1)
     qp: VelocityQPConfig = field(default_factory=VelocityQPConfig)
     mpc: MPCConfig = field(default_factory=MPCConfig)
     admittance: AdmittanceConfig = field(default_factory=AdmittanceConfig)
@@ -182,6 +190,7 @@ class WholeBodyController:
         self._base_ref = [np.zeros(3) for _ in range(N_ROBOTS)]  # (vx, vy, ψ̇) world
         self._nu_cmd = [np.zeros(12) for _ in range(N_ROBOTS)]
         self._tick = 0
+        self._base_filters = [OnlineLowPass(self.config.base_cmd_cutoff_hz, self.config.tick_dt_s) for _ in range(N_ROBOTS)]
         self.shared_object = None
         self.stats = {"qp_failures": 0, "mpc_failures": 0, "ticks": 0}
         self._last_info: TickInfo | None = None
@@ -237,6 +246,7 @@ class WholeBodyController:
         elif not cfg.use_mpc:
             self._base_ref = [np.zeros(3) for _ in range(N_ROBOTS)]
 
+        base_cmd = [self._base_filters[i].update(self._base_ref[i]) for i in range(N_ROBOTS)]
         t0 = time.perf_counter()
         # 3. cooperative admittance
         ee_now = [None, None]
@@ -263,13 +273,22 @@ class WholeBodyController:
             w_ee = np.array([cfg.ee_weight] * 3 + [cfg.ee_rot_weight] * 3)
             tasks = [
                 Task("ee", np.sqrt(w_ee)[:, None] * jac_task, np.sqrt(w_ee) * e_ee, 1.0),
-                base_velocity_task(np.array([self._base_ref[i][0], self._base_ref[i][1], 0, 0, 0, self._base_ref[i][2]]), cfg.base_weight),
+                base_velocity_task(np.array([base_cmd[i][0], base_cmd[i][1], 0, 0, 0, base_cmd[i][2]]), cfg.base_weight),
                 posture_task(q_arm[i], self._q_nom, cfg.posture_gain_1_s, cfg.posture_weight),
             ]
             bounds = velocity_bounds(q_arm[i], cfg.qp)
             lb, ub = bounds.lower.copy(), bounds.upper.copy()
             lb[list(UNCONTROLLED_BASE_AXES)] = 0.0
             ub[list(UNCONTROLLED_BASE_AXES)] = 0.0
+            if cfg.base_freedom is not None:
+                # The base follows the (filtered) MPC reference within a small band: the arm, not
+                # the legs, absorbs fast EE errors, and the QP plans with the base motion it will get.
+                band = np.asarray(cfg.base_freedom)
+                for axis, ref, width in zip((0, 1, 5), base_cmd[i], band, strict=True):
+                    lb[axis] = max(lb[axis], ref - width)
+                    ub[axis] = min(ub[axis], ref + width)
+                    if lb[axis] > ub[axis]:
+                        lb[axis] = ub[axis] = float(np.clip(ref, lb[axis], ub[axis]))
             yaw = float(quat_to_rpy(base[i][1])[2])
             constraints = [heading_velocity_constraint(yaw, cfg.qp), *self._qp_barriers(i, base)]
             try:
@@ -399,6 +418,8 @@ class WholeBodyController:
             yaw = float(quat_to_rpy(quat_b)[2])
             c, s = np.cos(yaw), np.sin(yaw)
             vx, vy = nu[0], nu[1]
-            self.locomotion[i].set_twist(np.array([c * vx + s * vy, -s * vx + c * vy, nu[5]]))
+            twist = np.array([c * vx + s * vy, -s * vx + c * vy, nu[5]])
+            twist = np.where(np.abs(twist) < np.asarray(cfg.base_cmd_deadband), 0.0, twist)
+            self.locomotion[i].set_twist(twist)
         scene.set_arm_targets(i, self._q_cmd[i])
         scene.set_gripper(i, gripper)
