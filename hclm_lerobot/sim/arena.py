@@ -29,6 +29,10 @@ CONTAINER_HALF_INNER_M = 0.065
 CONTAINER_HALF_HEIGHT_M = 0.07
 CONTAINER_WALL_M = 0.006
 CONTAINER_MASS_KG = 0.25
+# A vertical handle bar on the container's -x side (grasped like a bottle).
+CONTAINER_HANDLE_RADIUS_M = 0.012
+CONTAINER_HANDLE_HALF_HEIGHT_M = 0.045
+CONTAINER_HANDLE_OFFSET_M = 0.11  # handle axis to container centre, along -x
 TABLE_HEIGHT_M = 0.36
 TABLE_HALF_SIZE_M = (0.25, 0.3)
 PROP_FRICTION = (1.2, 0.02, 0.001)
@@ -135,3 +139,13 @@ def _add_props(root: mjcf.RootElement) -> None:
     box.add("geom", name="container_bottom", type="box", pos=[0, 0, -h + t / 2], size=[a + t, a + t, t / 2], mass=wall_mass, rgba=rgba, **common)
     for i, (px, py, sx, sy) in enumerate(((a + t / 2, 0, t / 2, a + t), (-a - t / 2, 0, t / 2, a + t), (0, a + t / 2, a, t / 2), (0, -a - t / 2, a, t / 2))):
         box.add("geom", name=f"container_wall{i}", type="box", pos=[px, py, 0], size=[sx, sy, h], mass=wall_mass, rgba=rgba, **common)
+    off = CONTAINER_HANDLE_OFFSET_M
+    box.add(
+        "geom", name="container_handle", type="cylinder", pos=[-off, 0, 0.01],
+        size=[CONTAINER_HANDLE_RADIUS_M, CONTAINER_HANDLE_HALF_HEIGHT_M], mass=0.03, rgba=[0.3, 0.3, 0.3, 1], **common,
+    )
+    for k, dz in enumerate((0.035, -0.015)):
+        box.add(
+            "geom", name=f"container_handle_arm{k}", type="box", pos=[-(a + t + off) / 2, 0, 0.01 + dz],
+            size=[(off - a - t) / 2, 0.006, 0.006], mass=0.005, rgba=[0.3, 0.3, 0.3, 1], **common,
+        )

@@ -99,6 +99,7 @@ class RobotHandles:
     ideal_mocap: int  # mocap index of the ideal-locomotion target
     ideal_weld: int  # equality id welding that target to the trunk
     gripper_body: int
+    finger_bodies: tuple[int, int]
     body_ids: np.ndarray  # every body of this robot
     foot_geoms: np.ndarray
 
@@ -137,6 +138,7 @@ class DualRobotScene:
         self._third_renderer: mujoco.Renderer | None = None
         self._prop_qpos = {p: int(self.model.jnt_qposadr[self.model.joint(f"{p}_free").id]) for p in arena_lib.PROPS}
         self._prop_dof = {p: int(self.model.jnt_dofadr[self.model.joint(f"{p}_free").id]) for p in arena_lib.PROPS}
+        self._prop_body = {p: self.model.body(p).id for p in arena_lib.PROPS}
         self._table_body = {t: self.model.body(t).id for t in arena_lib.TASK_TABLES}
         self.time_s = 0.0
 
@@ -179,6 +181,7 @@ class DualRobotScene:
             ideal_mocap=int(m.body_mocapid[m.body(f"{name}_{IDEAL_TARGET_SUFFIX}").id]),
             ideal_weld=m.equality(f"{name}_{IDEAL_WELD_SUFFIX}").id,
             gripper_body=m.body(f"{name}/{arx.GRIPPER_BODY}").id,
+            finger_bodies=tuple(m.body(f"{name}/{j}_link").id for j in robot_lib.FINGER_JOINTS),
             body_ids=body_ids,
             foot_geoms=np.array([m.geom(f"{name}/{g}").id for g in robot_lib.FOOT_GEOMS]),
         )
@@ -347,6 +350,23 @@ class DualRobotScene:
             if body in h.body_ids:
                 return i
         return None
+
+    def grasping(self, i: int, prop: str) -> bool:
+        """Whether both fingers of robot ``i`` touch ``prop``."""
+        m, d = self.model, self.data
+        if prop not in self._prop_body:
+            raise ConfigError(f"unknown prop {prop!r}; choose one of {arena_lib.PROPS}")
+        fingers = self.robots[i].finger_bodies
+        target = self._prop_body[prop]
+        touching = set()
+        for k in range(d.ncon):
+            c = d.contact[k]
+            b1, b2 = int(m.geom_bodyid[c.geom1]), int(m.geom_bodyid[c.geom2])
+            if b1 == target and b2 in fingers:
+                touching.add(b2)
+            elif b2 == target and b1 in fingers:
+                touching.add(b1)
+        return len(touching) == 2
 
     def fallen(self, i: int, min_height_m: float = 0.15, max_tilt_rad: float = 1.0) -> bool:
         pos, quat = self.base_pose(i)

@@ -147,7 +147,7 @@ class Session:
 
         Bad targets raise :class:`~hclm_lerobot.errors.ActionError` before anything changes.
         ``shared_object`` turns the admittance on while both grippers are closed; by default
-        it is inferred: both closed with the task's first prop between the two EEs.
+        it is inferred from contacts: both grippers closed with both fingers on the same prop.
         """
         if self.controller is None:
             raise ConfigError("call reset() before step()")
@@ -168,10 +168,8 @@ class Session:
     def _infer_shared(self, applied: EETargets) -> str | None:
         if not np.all(applied.gripper > 0.5):
             return None
-        ee = np.stack([self.scene.ee_pose(i)[0] for i in range(2)])
         for prop in self.scenario.env_state_props:
-            p = self.scene.prop_pose(prop)[0]
-            if np.all(np.linalg.norm(ee - p, axis=1) < 0.6):
+            if all(self.scene.grasping(i, prop) for i in range(2)):
                 return prop
         return None
 

@@ -259,21 +259,27 @@ def ee_residual_function(n_stages: int) -> ca.Function:
     x = ca.SX.sym("x", N_X)
     pos, rot = ee_pose_casadi(x[0:3], x[3:6], x[6:12])
     y = ca.vertcat(pos, ca.vec(rot))
-    single = ca.Function("ee_residual_1", [x], [y, ca.jacobian(y, x)])
+    single = ca.Function("ee_residual_1", [x], [y, ca.densify(ca.jacobian(y, x))])
     return single.map(n_stages, "serial")
 
 
 def _quat_to_matrix(quat_wxyz: np.ndarray) -> np.ndarray:
-    """Rotation matrices (n, 3, 3) of unit quaternions (n, 4) ``(w, x, y, z)``."""
-    w, x, y, z = quat_wxyz.T
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        -2,
-    )
+    """Rotation matrices (n, 3, 3) of unit quaternions (n, 4) ``(w, x, y, z)``.
+
+    ``R = I + 2 w [v]× + 2 [v]×²`` with ``v = (x, y, z)``, i.e. ``R = (w² − vᵀv) I + 2 v vᵀ + 2 w [v]×``.
+    """
+    w = quat_wxyz[:, 0]
+    v = quat_wxyz[:, 1:]
+    rot = 2.0 * v[:, :, None] * v[:, None, :]
+    rot[:, [0, 1, 2], [0, 1, 2]] += (w * w - np.sum(v * v, axis=1))[:, None]
+    wv = 2.0 * w[:, None] * v
+    rot[:, 0, 1] -= wv[:, 2]
+    rot[:, 1, 0] += wv[:, 2]
+    rot[:, 0, 2] += wv[:, 1]
+    rot[:, 2, 0] -= wv[:, 1]
+    rot[:, 1, 2] -= wv[:, 0]
+    rot[:, 2, 1] += wv[:, 0]
+    return rot
 
 
 def _as_array(name: str, value: object, shape: tuple[int, ...]) -> np.ndarray:
@@ -319,7 +325,15 @@ class KinematicMPC:
         n = c.horizon
         self._n = n
         self._n_slot = 1 + c.max_obstacles  # slot 0 = partner
-        self._ee = ee_residual_function(n)
+        # evaluate the mapped EE residual through a FunctionBuffer bound to these arrays (a plain
+        # call converts casadi.DM to numpy element by element, ~0.1 ms per output)
+        self._ee_in = np.zeros(N_X * n)  # column-major (12, N): stage-major x_1..x_N
+        self._ee_y = np.zeros(_N_EE_RES * n)
+        self._ee_jac = np.zeros(_N_EE_RES * N_X * n)
+        self._ee_buffer, self._ee_eval = ee_residual_function(n).buffer()
+        self._ee_buffer.set_arg(0, memoryview(self._ee_in))
+        self._ee_buffer.set_res(0, memoryview(self._ee_y))
+        self._ee_buffer.set_res(1, memoryview(self._ee_jac))
         lim = c.limits.velocity_limit
         self._u_min, self._u_max = -lim, lim.copy()
         self._v_heading = np.asarray(c.limits.base_linear_speed_limit_m_s[:2], dtype=float)
@@ -339,11 +353,19 @@ class KinematicMPC:
         self._w_rot = math.sqrt(c.ee_orientation_weight / 2.0)  # (w_R/2) ‖ΔR‖_F² = ‖√(w_R/2) vec ΔR‖²
         self._q_nom = np.asarray(c.q_nominal_rad, dtype=float)
         self._r = np.asarray(c.effort_weight, dtype=float)
-        idx = np.arange(n)
-        self._max_idx = np.maximum.outer(idx, idx)  # (N, N)
-        self._strict_lower = (idx[:, None] > idx[None, :]).astype(float)  # input j < stage k
-        self._eye_n = np.eye(n)
         nb = self._nb
+        # Counting matrices that sum stage quantities into blocks (see build_problem):
+        #   w_h[b, c, m] = #{(j, l) in b x c : max(j, l) <= m},  w_g[b, m] = #{j in b : j <= m},
+        #   w_strict[k, b] = #{j in b : j < k},                   w_diag[k, b] = [k in b].
+        stage = np.arange(n)
+        in_block = (self._stage_block[None, :] == np.arange(nb)[:, None]).astype(float)  # (nb, N)
+        upto = (stage[:, None] <= stage[None, :]).astype(float)  # [j <= m], (N, N)
+        w_h = np.einsum("bj,cl,jlm->bcm", in_block, in_block,
+                        (np.maximum.outer(stage, stage)[:, :, None] <= stage[None, None, :]).astype(float))
+        self._w_h = w_h.reshape(nb * nb, n)
+        self._w_g = in_block @ upto  # (nb, N)
+        self._w_strict = (stage[:, None] > stage[None, :]).astype(float) @ in_block.T  # (N, nb)
+        self._w_diag = in_block.T.copy()  # (N, nb)
         self._n_var = N_U * nb
         # rows: [joint positions at block ends (6 nb) | heading speed (2 nb) | DCBF (N n_slot)]
         self._n_q_rows = N_ARM * nb
@@ -356,6 +378,7 @@ class KinematicMPC:
                 c_q[b, :, b2, 6:] = c.dt_s * self._block_len[b2] * np.eye(N_ARM)
         self._c_q = c_q.reshape(self._n_q_rows, self._n_var)
         self._block_end = self._block_start + blocks  # stage index (1..N) at each block's end
+        self._diag = np.diag_indices(self._n_var)
         self._qp: proxsuite.proxqp.dense.QP | None = None
         self._u_prev: np.ndarray | None = None  # (N, 12), last returned input trajectory
 
@@ -451,9 +474,10 @@ class KinematicMPC:
         x_bar = self._rollout(x0, u_bar)  # (N+1, 12)
 
         # 2. Gauss-Newton cost; per stage k = 1..N (array index k-1): residual r_k and Jacobian A_k
-        y, jac = self._ee(x_bar[1:].T)
-        y = np.asarray(y).T  # (N, 12)
-        jac = np.asarray(jac).reshape(_N_EE_RES, n, N_X).transpose(1, 0, 2)  # (N, 12, 12)
+        self._ee_in[:] = x_bar[1:].reshape(-1)
+        self._ee_eval()
+        y = self._ee_y.reshape(n, _N_EE_RES)  # (N, 12)
+        jac = self._ee_jac.reshape(n, N_X, _N_EE_RES).transpose(0, 2, 1)  # (N, 12 residuals, 12 states)
         res_ee = np.concatenate([self._w_pos * (y[:, :3] - p_ref), self._w_rot * (y[:, 3:] - r_ref)], axis=1)
         a_ee = np.concatenate([self._w_pos[None, :, None] * jac[:, :3], self._w_rot * jac[:, 3:]], axis=1)
         lin_err = np.concatenate([x_bar[1:, 6:] - self._q_nom, x_bar[1:, _HOLD_INDEX] - hold], axis=1)
@@ -461,16 +485,16 @@ class KinematicMPC:
         r = np.concatenate([res_ee, lin_err * self._sqrt_w_lin], axis=1)  # (N, 21)
         # x_k − x̄_k = Δt Σ_{j<k} δu_j, so with S_m = Σ_{k>m} A_kᵀA_k the input Hessian block (j, l)
         # is 2Δt² S_{max(j,l)} and the gradient 2Δt Σ_{k>j} A_kᵀ r_k; then sum over the blocks.
-        q_blk = np.einsum("kri,krj->kij", a, a)  # (N, 12, 12)
-        suffix = np.cumsum(q_blk[::-1], axis=0)[::-1]  # suffix[m] = Σ_{idx >= m} (stage idx+1 > m)
-        h_u = suffix[self._max_idx]  # (N, N, 12, 12)
-        h_v = self._block_sum(self._block_sum(h_u, 0), 1)  # (nb, nb, 12, 12)
+        # Summed over the blocks: H_bc = 2Δt² Σ_m w_h[b,c,m] Q_m with Q_m = A_{m+1}ᵀA_{m+1}, and
+        # g_b = 2Δt Σ_m w_g[b,m] A_{m+1}ᵀ r_{m+1}.
+        at = a.transpose(0, 2, 1)  # (N, 12, 21)
+        q_blk = (at @ a).reshape(n, N_U * N_U)  # (N, 144)
+        h_v = (self._w_h @ q_blk).reshape(nb, nb, N_U, N_U)
         H = 2.0 * dt * dt * h_v.transpose(0, 2, 1, 3).reshape(self._n_var, self._n_var)
         # effort Σ_j u_jᵀRu_j = Σ_b len_b v_bᵀ R v_b, and the trust region μ‖δ‖²
-        H[np.diag_indices_from(H)] += 2.0 * (np.outer(self._block_len, self._r) + c.levenberg_marquardt).reshape(-1)
-        b_vec = np.einsum("kri,kr->ki", a, r)  # (N, 12)
-        g_u = 2.0 * dt * np.cumsum(b_vec[::-1], axis=0)[::-1]  # (N, 12)
-        g = (self._block_sum(g_u, 0) + 2.0 * self._block_len[:, None] * self._r * v_bar).reshape(-1)
+        H[self._diag] += 2.0 * (np.outer(self._block_len, self._r) + c.levenberg_marquardt).reshape(-1)
+        b_vec = (at @ r[:, :, None])[:, :, 0]  # (N, 12)
+        g = (2.0 * dt * (self._w_g @ b_vec) + 2.0 * self._block_len[:, None] * self._r * v_bar).reshape(-1)
 
         # 3. constraints
         C, lo, hi = self._constraints(x0, x_bar, v_bar, barriers)
@@ -509,12 +533,11 @@ class KinematicMPC:
         h_bar, grad = barrier_values(x_bar[:, :2], barriers, c.box_norm_order)  # (N+1, n_slot), (N+1, n_slot, 2)
         coef_strict = dt * (grad[1:] - (1.0 - c.gamma) * grad[:-1])  # (N, n_slot, 2), inputs j < k
         coef_diag = dt * grad[1:]  # input j = k
-        per_input = (
-            self._strict_lower[:, None, :, None] * coef_strict[:, :, None, :]
-            + self._eye_n[:, None, :, None] * coef_diag[:, :, None, :]
-        )  # (N, n_slot, N, 2)
         blk = np.zeros((n, n_slot, nb, N_U))
-        blk[..., :2] = self._block_sum(per_input, 2)
+        blk[..., :2] = (
+            self._w_strict[:, None, :, None] * coef_strict[:, :, None, :]
+            + self._w_diag[:, None, :, None] * coef_diag[:, :, None, :]
+        )  # (N, n_slot, nb, 2): the per-input coefficients summed over each block
         C[nb0:] = blk.reshape(n * n_slot, self._n_var)
         with np.errstate(invalid="ignore"):  # inf − inf in inactive slots, replaced below
             rhs = (1.0 - c.gamma) * h_bar[:-1] - h_bar[1:] + c.barrier_tightening_m2  # (N, n_slot)

@@ -1,0 +1,381 @@
+"""Scripted-expert episodes into a dual-frame LeRobotDataset v3 (the engine of ``hclm-record``).
+
+The episodes run through the same LeRobot plugins as ``lerobot-record``: the ``hclm_expert``
+teleoperator proposes each waypoint and the ``hclm_dual_sim`` robot (frame BW) applies it. Each
+episode is buffered, then written in one go:
+
+1. the end-effector pose trajectories of both robots — observed states and applied actions — are
+   low-pass filtered in the canonical frame (zero-phase Butterworth, :data:`LOWPASS_CUTOFF_HZ` at
+   20 Hz, :func:`~hclm_lerobot.geometry.lowpass_pose_trajectory`; grippers are left binary), as the
+   paper smooths its demonstrations;
+2. the world-frame copies are computed from the filtered canonical values,
+   ``T_world_e = T_world_ref · T_ref_e`` — exactly the relation the W-frame policy processor checks —
+   so both frames describe the same (filtered) trajectory;
+3. every frame is added (``add_frame``) and the episode saved (``save_episode``).
+
+Episode ``k`` uses seed ``seed + k``. By default only successful episodes are written; episodes cut
+by ``max_steps`` are written too (marked truncated). An interruption (Ctrl+C or an error) drops the
+episode in progress only: every finished episode is already saved, and ``finalize()`` always runs.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+from tqdm import tqdm
+
+from hclm_lerobot.datasets.policy_frame import POSE_DIM, pack_state, unpack_state
+from hclm_lerobot.datasets.schema import (
+    ACTION,
+    ACTION_WORLD,
+    IMAGE_KEYS,
+    OBS_BASE_POSE_WORLD,
+    OBS_ENV_STATE,
+    OBS_ENV_STATE_WORLD,
+    OBS_STATE,
+    OBS_STATE_WORLD,
+    OBS_T_WORLD_REF,
+    STATE_NAMES,
+    dual_robot_features,
+)
+from hclm_lerobot.errors import ConfigError, DatasetError, SimulationError
+from hclm_lerobot.geometry import CanonicalFrame, LowPassConfig, lowpass_pose_trajectory, quat_sign_continuous
+
+__all__ = [
+    "LOWPASS_CUTOFF_HZ",
+    "EpisodeBuffer",
+    "EpisodeResult",
+    "RecordSummary",
+    "Recorder",
+    "RecorderConfig",
+    "env_state_names",
+]
+
+# Cut-off of the demonstration smoothing [Hz] at the 20 Hz policy rate (Nyquist 10 Hz). The expert's
+# minimum-jerk segments last >= 0.5 s (content well below 2 Hz); 4 Hz keeps them intact and removes
+# the step-to-step tracking ripple of the whole-body controller. Order 2 per pass (filtfilt: 4).
+LOWPASS_CUTOFF_HZ = 4.0
+LOWPASS_ORDER = 2
+_POSE_FIELDS = ("x", "y", "z", "qw", "qx", "qy", "qz")
+
+
+def env_state_names(props: tuple[str, ...]) -> list[str]:
+    """Names of an environment state: ``{prop}.{x, y, z, qw, qx, qy, qz}`` per task prop."""
+    return [f"{prop}.{f}" for prop in props for f in _POSE_FIELDS]
+
+
+@dataclass(frozen=True)
+class RecorderConfig:
+    """What ``hclm-record`` records (see its ``--help`` for each field)."""
+
+    task: str
+    episodes: int
+    root: Path
+    repo_id: str
+    orientation: str = "nominal"
+    seed: int = 0
+    use_videos: bool = True
+    camera_size: int = 128  # [px], square wrist images
+    use_images: bool = True
+    locomotion: str = "legged"
+    keep_failures: bool = False
+    max_steps: int | None = None  # truncate (and keep) episodes at this many steps
+    push_to_hub: bool = False
+    lowpass_cutoff_hz: float = LOWPASS_CUTOFF_HZ
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ConfigError(f"{self.episodes=} must be >= 1.")
+        if self.max_steps is not None and self.max_steps < 2:
+            raise ConfigError(f"{self.max_steps=} must be >= 2 (or None for whole episodes).")
+        if self.camera_size < 8:
+            raise ConfigError(f"{self.camera_size=} must be >= 8 px.")
+        if "/" not in self.repo_id:
+            raise ConfigError(f"{self.repo_id=} must look like 'owner/name' (e.g. 'local/handover').")
+        root = Path(self.root)
+        if root.exists() and any(root.iterdir()):
+            raise DatasetError(f"{root} exists and is not empty; pick a new --root or delete it first.")
+        self.robot_config()  # validates task, orientation, locomotion
+
+    def robot_config(self):
+        from hclm_lerobot.robots.config_hclm_dual_sim import HCLMDualSimConfig
+
+        return HCLMDualSimConfig(
+            id="hclm_record",
+            task=self.task,
+            orientation=self.orientation,
+            frame="BW",
+            camera_height=self.camera_size,
+            camera_width=self.camera_size,
+            locomotion=self.locomotion,
+            seed=self.seed,
+            render_cameras=self.use_images,
+            reset_on_record_announcement=False,
+        )
+
+    def lowpass(self, fps: int) -> LowPassConfig:
+        return LowPassConfig(cutoff_hz=self.lowpass_cutoff_hz, sample_rate_hz=float(fps), order=LOWPASS_ORDER)
+
+
+class EpisodeResult(NamedTuple):
+    seed: int
+    steps: int
+    success: bool
+    reason: str | None  # failure reason, "truncated" when cut by max_steps, None on success
+    kept: bool
+
+
+@dataclass
+class RecordSummary:
+    """Counts and timing of a recording (``as_dict`` is the ``--json`` object)."""
+
+    root: str
+    repo_id: str
+    fps: int
+    episodes: list[EpisodeResult] = field(default_factory=list)
+    frames: int = 0
+    wall_s: float = 0.0
+    interrupted: bool = False
+    pushed: bool = False
+    lowpass_cutoff_hz: float = LOWPASS_CUTOFF_HZ
+
+    def as_dict(self) -> dict[str, Any]:
+        failures = Counter(e.reason for e in self.episodes if e.reason is not None)
+        return {
+            "root": self.root,
+            "repo_id": self.repo_id,
+            "episodes_recorded": sum(e.kept for e in self.episodes),
+            "episodes_attempted": len(self.episodes),
+            "episodes_successful": sum(e.success for e in self.episodes),
+            "failures": dict(failures),
+            "frames": self.frames,
+            "fps": self.fps,
+            "wall_s": round(self.wall_s, 3),
+            "frames_per_s": round(self.frames / self.wall_s, 3) if self.wall_s > 0 else 0.0,
+            "lowpass_cutoff_hz": self.lowpass_cutoff_hz,
+            "interrupted": self.interrupted,
+            "pushed_to_hub": self.pushed,
+            "seeds": [e.seed for e in self.episodes],
+        }
+
+
+class EpisodeBuffer:
+    """One episode's canonical states/actions, world extras and images, before filtering."""
+
+    def __init__(self) -> None:
+        self.states: list[np.ndarray] = []  # (16,) BW
+        self.actions: list[np.ndarray] = []  # (16,) BW, as applied
+        self.images: list[tuple[np.ndarray, np.ndarray] | None] = []
+        self.base_poses: list[np.ndarray] = []  # (2, 7) world
+        self.env_states: list[np.ndarray] = []  # (7 k,) BW
+        self.T_world_ref: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self.states)
+
+    def append(self, state, action, images, extras) -> None:
+        if self.T_world_ref is None:
+            self.T_world_ref = np.array(extras.T_world_ref)
+        self.states.append(np.asarray(state, dtype=np.float64))
+        self.actions.append(np.asarray(action, dtype=np.float64))
+        self.images.append(images)
+        self.base_poses.append(np.asarray(extras.base_pose_world, dtype=np.float64))
+        self.env_states.append(np.asarray(extras.env_state, dtype=np.float64))
+
+    def frames(self, task: str, lowpass: LowPassConfig) -> list[dict[str, Any]]:
+        """The episode's dataset frames: filtered canonical values and their world copies."""
+        if not self.states:
+            return []
+        cf = CanonicalFrame(self.T_world_ref)
+        state = _smooth(np.stack(self.states), lowpass)  # (N, 16)
+        action = _smooth(np.stack(self.actions), lowpass)
+        state_w = _to_world(state, cf)
+        action_w = _to_world(action, cf)
+
+        n = len(self.states)
+        env = np.stack(self.env_states).reshape(n, -1, POSE_DIM)  # (N, k, 7)
+        env_quat = quat_sign_continuous(np.swapaxes(env[..., 3:], 0, 1), positive_first_w=True)  # (k, N, 4)
+        env_bw = np.concatenate([env[..., :3], np.swapaxes(env_quat, 0, 1)], axis=-1)  # (N, k, 7)
+        env_pos_w, env_quat_w = cf.from_canonical(env_bw[..., :3], env_bw[..., 3:])
+        env_w = np.concatenate([env_pos_w, env_quat_w], axis=-1)
+
+        base = np.stack(self.base_poses)  # (N, 2, 7)
+        base_quat = quat_sign_continuous(np.swapaxes(base[..., 3:], 0, 1), positive_first_w=True)
+        base = np.concatenate([base[..., :3], np.swapaxes(base_quat, 0, 1)], axis=-1)
+        T_flat = self.T_world_ref.astype(np.float32).reshape(16)
+
+        out = []
+        for k in range(n):
+            frame: dict[str, Any] = {
+                OBS_STATE: state[k].astype(np.float32),
+                ACTION: action[k].astype(np.float32),
+                OBS_STATE_WORLD: state_w[k].astype(np.float32),
+                ACTION_WORLD: action_w[k].astype(np.float32),
+                OBS_BASE_POSE_WORLD: base[k].reshape(-1).astype(np.float32),
+                OBS_T_WORLD_REF: T_flat,
+                OBS_ENV_STATE: env_bw[k].reshape(-1).astype(np.float32),
+                OBS_ENV_STATE_WORLD: env_w[k].reshape(-1).astype(np.float32),
+                "task": task,
+            }
+            if self.images[k] is not None:
+                frame.update(dict(zip(IMAGE_KEYS, self.images[k], strict=True)))
+            out.append(frame)
+        return out
+
+
+def _smooth(traj: np.ndarray, lowpass: LowPassConfig) -> np.ndarray:
+    """Low-pass both robots' EE pose trajectories of (N, 16); grippers unchanged."""
+    pos, quat, grip = (np.stack(x) for x in zip(*(unpack_state(v) for v in traj), strict=True))
+    for r in range(pos.shape[1]):
+        pos[:, r], quat[:, r] = lowpass_pose_trajectory(pos[:, r], quat[:, r], lowpass)
+    return np.stack([pack_state(p, q, g) for p, q, g in zip(pos, quat, grip, strict=True)])
+
+
+def _to_world(traj: np.ndarray, cf: CanonicalFrame) -> np.ndarray:
+    """(N, 16) canonical -> world: ``T_world_ref · T_ref_e`` per robot; quaternion signs follow."""
+    rows = []
+    for v in traj:
+        pos, quat, grip = unpack_state(v)
+        pw, qw = cf.from_canonical(pos, quat)
+        rows.append(pack_state(pw, qw, grip))
+    return np.stack(rows)
+
+
+def dataset_features(cfg: RecorderConfig, env_props: tuple[str, ...]) -> dict[str, dict]:
+    features = dual_robot_features(
+        image_hw=(cfg.camera_size, cfg.camera_size),
+        use_videos=cfg.use_videos,
+        env_state_names=env_state_names(env_props),
+    )
+    if not cfg.use_images:
+        for key in IMAGE_KEYS:
+            features.pop(key)
+    return features
+
+
+def _record_episode(robot, teleop, max_steps: int | None, on_step: Callable[[int], None]) -> tuple[EpisodeBuffer, EpisodeResult]:
+    """Expert -> robot until the episode ends (or ``max_steps``); frame k = (obs k, action applied from k)."""
+    from hclm_lerobot.robots.hclm_dual_sim import CAMERA_NAMES
+
+    buf = EpisodeBuffer()
+    seed = robot.extras().episode_seed
+    truncated = False
+    limit = max_steps if max_steps is not None else math.inf
+    while True:
+        if len(buf) >= limit:
+            truncated = True
+            break
+        obs = robot.get_observation()
+        extras = robot.extras()
+        action = teleop.get_action()
+        try:
+            applied = robot.send_action(action)
+        except SimulationError:
+            break  # the session has marked the outcome "sim_error"
+        images = tuple(obs[c] for c in CAMERA_NAMES) if CAMERA_NAMES[0] in obs else None
+        buf.append(
+            np.array([obs[name] for name in STATE_NAMES]),
+            np.array([applied[name] for name in STATE_NAMES]),
+            images,
+            extras,
+        )
+        on_step(len(buf))
+        if robot.outcome.done:
+            break
+    outcome = robot.outcome
+    success = bool(outcome.done and outcome.success)
+    if truncated:
+        reason = "truncated"
+    elif success:
+        reason = None
+    else:
+        reason = outcome.reason or "failure"
+    return buf, EpisodeResult(seed, len(buf), success, reason, False)
+
+
+class Recorder:
+    """Runs a :class:`RecorderConfig`; :attr:`summary` is up to date even after an interruption."""
+
+    def __init__(self, cfg: RecorderConfig) -> None:
+        self.cfg = cfg
+        self.summary = RecordSummary(
+            root=str(cfg.root), repo_id=cfg.repo_id, fps=0, lowpass_cutoff_hz=cfg.lowpass_cutoff_hz
+        )
+
+    def run(self, progress: bool = True) -> RecordSummary:
+        """Record ``cfg.episodes`` episodes (seeds ``seed .. seed + episodes - 1``) into a new dataset.
+
+        ``finalize()`` runs whatever happens; ``push_to_hub()`` only after a complete recording with
+        at least one frame. A KeyboardInterrupt is re-raised after finalising.
+        """
+        from lerobot.datasets import LeRobotDataset
+
+        from hclm_lerobot.robots.config_hclm_dual_sim import policy_rate_hz
+        from hclm_lerobot.robots.hclm_dual_sim import HCLMDualSim
+        from hclm_lerobot.teleoperators.config_hclm_expert import HCLMExpertConfig
+        from hclm_lerobot.teleoperators.hclm_expert import HCLMExpert
+
+        cfg, summary = self.cfg, self.summary
+        fps = summary.fps = policy_rate_hz()
+        lowpass = cfg.lowpass(fps)
+        robot_cfg = cfg.robot_config()
+        robot = HCLMDualSim(robot_cfg)
+        teleop = HCLMExpert(HCLMExpertConfig(robot_id=robot_cfg.id))
+        dataset = None
+        start = time.perf_counter()
+        bar = tqdm(total=cfg.episodes, desc="hclm-record", unit="episode", file=sys.stderr, disable=not progress)
+        try:
+            robot.connect()
+            teleop.connect()
+            scenario = robot.session.scenario
+            dataset = LeRobotDataset.create(
+                cfg.repo_id,
+                fps,
+                features=dataset_features(cfg, scenario.env_state_props),
+                root=cfg.root,
+                robot_type=robot.name,
+                use_videos=cfg.use_videos,
+                image_writer_threads=4 if cfg.use_images else 0,
+            )
+            for k in range(cfg.episodes):
+                if k > 0:
+                    robot.reset_episode()  # seed cfg.seed + k
+                seed = cfg.seed + k
+
+                def on_step(n: int, seed: int = seed) -> None:
+                    if n % 20 == 0:
+                        bar.set_postfix(seed=seed, step=n)
+
+                buf, result = _record_episode(robot, teleop, cfg.max_steps, on_step)
+                keep = len(buf) > 0 and (result.success or result.reason == "truncated" or cfg.keep_failures)
+                if keep:
+                    for frame in buf.frames(scenario.name, lowpass):
+                        dataset.add_frame(frame)
+                    dataset.save_episode()
+                    summary.frames += len(buf)
+                summary.episodes.append(result._replace(kept=keep))
+                bar.update(1)
+        except KeyboardInterrupt:
+            summary.interrupted = True
+            raise
+        finally:
+            bar.close()
+            if dataset is not None:
+                dataset.finalize()
+            if teleop.is_connected:
+                teleop.disconnect()
+            if robot.is_connected:
+                robot.disconnect()
+            summary.wall_s = time.perf_counter() - start
+        if cfg.push_to_hub and summary.frames > 0:
+            dataset.push_to_hub()
+            summary.pushed = True
+        return summary

@@ -1,0 +1,81 @@
+"""``hclm-record``: scripted-expert episodes into a dual-frame LeRobotDataset v3.
+
+Each episode runs the task's scripted expert (teleoperator ``hclm_expert``) on the simulated robot
+(``hclm_dual_sim``, frame BW) through the whole-body controller at 20 Hz. Episode k uses seed
+SEED + k. Before writing, both robots' EE pose trajectories (states and actions) are low-pass
+filtered (zero-phase Butterworth, 4 Hz); the frames hold the canonical (BW) state/action/environment
+state on the standard keys, their world-frame copies, both base poses, T_world_ref and the wrist
+images. Only successful episodes are kept unless --keep-failures; --max-steps truncates episodes
+(and keeps them). Ctrl+C keeps every finished episode (the dataset is always finalised).
+
+Example:
+    hclm-record --task handover_kitchen --episodes 20 --root data/handover --repo-id local/handover
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from hclm_lerobot.errors import HclmError
+from hclm_lerobot.scripts._cli import emit
+
+INTERRUPTED_EXIT_CODE = 130  # the shell's convention for SIGINT
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="hclm-record", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--task", required=True, help="task name (handover_kitchen, handover_warehouse, carrying, packing)")
+    p.add_argument("--episodes", type=int, required=True, help="episodes to attempt (seeds SEED .. SEED+N-1)")
+    p.add_argument("--root", type=Path, required=True, help="dataset directory to create (must be new or empty)")
+    p.add_argument("--repo-id", required=True, help="dataset repo id, e.g. local/handover or user/handover")
+    p.add_argument("--orientation", default="nominal", help="nominal or arbitrary (random global yaw + shift)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the first episode")
+    p.add_argument("--video", action=argparse.BooleanOptionalAction, default=True, help="store wrist cameras as MP4 (else PNG)")
+    p.add_argument("--camera-size", type=int, default=128, help="wrist image height = width [px]")
+    p.add_argument("--locomotion", default="legged", help="legged (trained Go2 policy) or ideal")
+    p.add_argument("--no-images", action="store_true", help="record no wrist images (state + environment state only)")
+    p.add_argument("--keep-failures", action="store_true", help="also keep unsuccessful episodes")
+    p.add_argument("--max-steps", type=int, default=None, help="truncate every episode at this many 20 Hz steps (kept)")
+    p.add_argument("--push-to-hub", action="store_true", help="upload the dataset with LeRobotDataset.push_to_hub()")
+    p.add_argument("--json", action="store_true", help="print one JSON object as the last stdout line")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    from hclm_lerobot.datasets.recorder import Recorder, RecorderConfig
+
+    try:
+        cfg = RecorderConfig(
+            task=args.task,
+            episodes=args.episodes,
+            root=args.root,
+            repo_id=args.repo_id,
+            orientation=args.orientation,
+            seed=args.seed,
+            use_videos=args.video,
+            camera_size=args.camera_size,
+            use_images=not args.no_images,
+            locomotion=args.locomotion,
+            keep_failures=args.keep_failures,
+            max_steps=args.max_steps,
+            push_to_hub=args.push_to_hub,
+        )
+    except HclmError as exc:
+        parser.error(str(exc))
+    recorder = Recorder(cfg)
+    code = 0
+    try:
+        recorder.run(progress=True)
+    except KeyboardInterrupt:
+        print("hclm-record: interrupted; finished episodes are saved", file=sys.stderr)
+        code = INTERRUPTED_EXIT_CODE
+    emit(recorder.summary.as_dict(), args.json)
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
