@@ -25,6 +25,7 @@ import numpy as np
 
 from hclm_lerobot.datasets.schema import (
     GRIPPER_INDICES,
+    IMAGE_KEYS,
     NUM_ROBOTS,
     POS_SLICES,
     QUAT_SLICES,
@@ -33,8 +34,10 @@ from hclm_lerobot.datasets.schema import (
 from hclm_lerobot.errors import ActionError
 from hclm_lerobot.geometry import CanonicalFrame, Frame
 
-__all__ = ["PolicyFrame", "WorldTargets", "align_quat_signs", "pack_state", "unpack_state"]
+__all__ = ["CAMERA_NAMES", "PolicyFrame", "WorldTargets", "align_quat_signs", "pack_state", "unpack_state"]
 
+# Camera names of the wrist images as robots and envs report them (LeRobot adds "observation.images.").
+CAMERA_NAMES: tuple[str, ...] = tuple(key.removeprefix("observation.images.") for key in IMAGE_KEYS)
 POSE_DIM = 7  # pos (3) + quat (4) per object in an environment state
 _MIN_QUAT_NORM = 1e-6  # below this an action quaternion cannot be normalised
 

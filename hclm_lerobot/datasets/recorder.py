@@ -15,16 +15,20 @@ episode is buffered, then written in one go:
 
 Episode ``k`` uses seed ``seed + k``. By default only successful episodes are written; episodes cut
 by ``max_steps`` are written too (marked truncated). An interruption (Ctrl+C or an error) drops the
-episode in progress only: every finished episode is already saved, and ``finalize()`` always runs.
+episode in progress only: every finished episode is already saved (a Ctrl+C that comes while an
+episode is being written is held back until it is saved), and ``finalize()`` always runs.
 """
 
 from __future__ import annotations
 
 import math
+import signal
 import sys
+import threading
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -32,7 +36,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from tqdm import tqdm
 
-from hclm_lerobot.datasets.policy_frame import POSE_DIM, pack_state, unpack_state
+from hclm_lerobot.datasets.policy_frame import CAMERA_NAMES, POSE_DIM, pack_state, unpack_state
 from hclm_lerobot.datasets.schema import (
     ACTION,
     ACTION_WORLD,
@@ -64,6 +68,7 @@ __all__ = [
 # the step-to-step tracking ripple of the whole-body controller. Order 2 per pass (filtfilt: 4).
 LOWPASS_CUTOFF_HZ = 4.0
 LOWPASS_ORDER = 2
+TRUNCATED = "truncated"  # EpisodeResult.reason of an episode cut by max_steps (kept, not a failure)
 _POSE_FIELDS = ("x", "y", "z", "qw", "qx", "qy", "qz")
 
 
@@ -129,7 +134,7 @@ class EpisodeResult(NamedTuple):
     seed: int
     steps: int
     success: bool
-    reason: str | None  # failure reason, "truncated" when cut by max_steps, None on success
+    reason: str | None  # failure reason, TRUNCATED when cut by max_steps, None on success
     kept: bool
 
 
@@ -148,13 +153,14 @@ class RecordSummary:
     lowpass_cutoff_hz: float = LOWPASS_CUTOFF_HZ
 
     def as_dict(self) -> dict[str, Any]:
-        failures = Counter(e.reason for e in self.episodes if e.reason is not None)
+        failures = Counter(e.reason for e in self.episodes if e.reason not in (None, TRUNCATED))
         return {
             "root": self.root,
             "repo_id": self.repo_id,
             "episodes_recorded": sum(e.kept for e in self.episodes),
             "episodes_attempted": len(self.episodes),
             "episodes_successful": sum(e.success for e in self.episodes),
+            "episodes_truncated": sum(e.reason == TRUNCATED for e in self.episodes),
             "failures": dict(failures),
             "frames": self.frames,
             "fps": self.fps,
@@ -261,10 +267,28 @@ def dataset_features(cfg: RecorderConfig, env_props: tuple[str, ...]) -> dict[st
     return features
 
 
+@contextmanager
+def _deferred_interrupt() -> Iterator[None]:
+    """Hold back Ctrl+C (SIGINT) while an episode is written; re-raise it right after.
+
+    A KeyboardInterrupt inside ``save_episode`` could leave a half-written episode behind;
+    deferred, it lands between episodes. Outside the main thread this is a no-op.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    received: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, _frame: received.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if received:
+        raise KeyboardInterrupt
+
+
 def _record_episode(robot, teleop, max_steps: int | None, on_step: Callable[[int], None]) -> tuple[EpisodeBuffer, EpisodeResult]:
     """Expert -> robot until the episode ends (or ``max_steps``); frame k = (obs k, action applied from k)."""
-    from hclm_lerobot.robots.hclm_dual_sim import CAMERA_NAMES
-
     buf = EpisodeBuffer()
     seed = robot.extras().episode_seed
     truncated = False
@@ -293,7 +317,7 @@ def _record_episode(robot, teleop, max_steps: int | None, on_step: Callable[[int
     outcome = robot.outcome
     success = bool(outcome.done and outcome.success)
     if truncated:
-        reason = "truncated"
+        reason = TRUNCATED
     elif success:
         reason = None
     else:
@@ -355,14 +379,15 @@ class Recorder:
                         bar.set_postfix(seed=seed, step=n)
 
                 buf, result = _record_episode(robot, teleop, cfg.max_steps, on_step)
-                keep = len(buf) > 0 and (result.success or result.reason == "truncated" or cfg.keep_failures)
-                if keep:
-                    for frame in buf.frames(scenario.name, lowpass):
-                        dataset.add_frame(frame)
-                    dataset.save_episode()
-                    summary.frames += len(buf)
-                summary.episodes.append(result._replace(kept=keep))
-                bar.update(1)
+                keep = len(buf) > 0 and (result.success or result.reason == TRUNCATED or cfg.keep_failures)
+                with _deferred_interrupt():
+                    if keep:
+                        for frame in buf.frames(scenario.name, lowpass):
+                            dataset.add_frame(frame)
+                        dataset.save_episode()
+                        summary.frames += len(buf)
+                    summary.episodes.append(result._replace(kept=keep))
+                    bar.update(1)
         except KeyboardInterrupt:
             summary.interrupted = True
             raise

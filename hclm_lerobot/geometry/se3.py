@@ -14,9 +14,18 @@ Every function validates its input: a wrong trailing shape or a non-finite value
 :class:`~hclm_lerobot.errors.GeometryError`; functions that need a *unit* quaternion raise it
 when ``| |q| - 1 | > 1e-6`` (call :func:`quat_normalize` first). Inputs within that tolerance
 are renormalised silently so the outputs are exact rotations.
+
+Speed: the functions on the 100 Hz control path (:func:`check_quat`, :func:`quat_to_rotvec`,
+:func:`quat_error_rotvec`, :func:`slerp`, :func:`quat_to_rpy`, :func:`quat_to_matrix`,
+:func:`matrix_to_quat`) take a
+scalar path for a single quaternion ``(4,)`` / matrix ``(3, 3)`` — the same formulas on Python
+floats, about 10x faster than numpy on tiny arrays — and the vectorised path for anything else
+(batches, and every input that must be rejected, so the error messages are the same).
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -61,6 +70,69 @@ ROTATION_ATOL = 1e-6
 _SMALL_ANGLE = 1e-6  # [rad] below it, exp/log use their Taylor series (error O(θ^4) ~ 1e-24)
 
 
+# --------------------------------------------------------------------------- scalar kernels
+# One quaternion as 4 Python floats. Each kernel uses the vectorised function's formula, in the
+# same order of operations; the public functions fall back to the vectorised path whenever a
+# kernel returns None (not a single plain input, or an input the vectorised path must reject).
+
+
+def _floats(x, size: int) -> list[float] | None:
+    """The ``size`` entries of a 1-D float array / list / tuple as Python floats, else None."""
+    if isinstance(x, np.ndarray):
+        if x.shape != (size,) or x.dtype.kind != "f":
+            return None
+        return x.tolist()
+    if isinstance(x, (list, tuple)) and len(x) == size and all(type(v) is float for v in x):
+        return list(x)
+    return None
+
+
+def _unit4(q, atol: float = UNIT_QUAT_ATOL) -> tuple[float, float, float, float] | None:
+    """``q / |q|`` of one quaternion (as :func:`check_quat`); None if not single, finite and unit."""
+    f = _floats(q, 4)
+    if f is None:
+        return None
+    w, x, y, z = f
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
+    if not math.isfinite(norm) or abs(norm - 1.0) > atol:
+        return None
+    return w / norm, x / norm, y / norm, z / norm
+
+
+def _mul4(a, b) -> tuple[float, float, float, float]:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    )
+
+
+def _log4(q) -> tuple[float, float, float] | None:
+    """:func:`quat_to_rotvec` of one quaternion (renormalised first, as there)."""
+    a = _unit4(q)
+    if a is None:
+        return None
+    w, x, y, z = a
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    s = math.sqrt(x * x + y * y + z * z)
+    if s < _SMALL_ANGLE:
+        scale = 2.0 / w - 2.0 * s * s / (3.0 * w**3)
+    else:
+        scale = 2.0 * math.atan2(s, w) / s
+    return scale * x, scale * y, scale * z
+
+
+def _exp4(rx: float, ry: float, rz: float) -> tuple[float, float, float, float]:
+    """:func:`quat_from_rotvec` of one rotation vector."""
+    theta = math.sqrt(rx * rx + ry * ry + rz * rz)
+    k = 0.5 - theta * theta / 48.0 if theta < _SMALL_ANGLE else math.sin(0.5 * theta) / theta
+    return math.cos(0.5 * theta), k * rx, k * ry, k * rz
+
+
 # --------------------------------------------------------------------------- validation
 
 
@@ -93,6 +165,9 @@ def check_quat(q, atol: float = UNIT_QUAT_ATOL, name: str = "q") -> np.ndarray:
     (the message says to call :func:`quat_normalize`). The returned array is ``q / |q|``,
     i.e. exactly unit, so within-tolerance drift does not propagate.
     """
+    single = _unit4(q, atol)
+    if single is not None:
+        return np.array(single)
     a = as_finite_array(q, name, (4,))
     norm = np.linalg.norm(a, axis=-1)
     dev = np.abs(norm - 1.0)
@@ -180,6 +255,16 @@ def quat_inv(q) -> np.ndarray:
 
 def quat_to_matrix(q) -> np.ndarray:
     """Rotation matrix ``R(q)`` (..., 3, 3) of unit quaternions (..., 4)."""
+    single = _unit4(q)
+    if single is not None:
+        w, x, y, z = single
+        return np.array(
+            [
+                [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
+                [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
+                [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)],
+            ]
+        )
     w, x, y, z = np.moveaxis(check_quat(q), -1, 0)
     R = np.empty(w.shape + (3, 3))
     R[..., 0, 0] = 1.0 - 2.0 * (y * y + z * z)
@@ -200,6 +285,9 @@ def matrix_to_quat(R) -> np.ndarray:
     Shepperd's method: pick the largest of ``(tr, R00, R11, R22)`` to divide by, so the result
     is accurate for every rotation (no cancellation near 180°).
     """
+    single = _matrix_to_quat_single(R)
+    if single is not None:
+        return single
     R = check_rotation_matrix(R)
     m00, m01, m02 = R[..., 0, 0], R[..., 0, 1], R[..., 0, 2]
     m10, m11, m12 = R[..., 1, 0], R[..., 1, 1], R[..., 1, 2]
@@ -219,6 +307,35 @@ def matrix_to_quat(R) -> np.ndarray:
     q = np.take_along_axis(cand, pivot[..., None, None], axis=-2)[..., 0, :]
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     return np.where(q[..., :1] < 0.0, -q, q)
+
+
+def _matrix_to_quat_single(R) -> np.ndarray | None:
+    """:func:`matrix_to_quat` of one plain (3, 3) float rotation; None for anything else."""
+    if not (isinstance(R, np.ndarray) and R.shape == (3, 3) and R.dtype.kind == "f"):
+        return None
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = R.tolist()
+    cols = ((m00, m10, m20), (m01, m11, m21), (m02, m12, m22))
+    worst = 0.0  # max |RᵀR − I|, as check_rotation_matrix
+    for i in range(3):
+        for j in range(3):
+            ci, cj = cols[i], cols[j]
+            worst = max(worst, abs(ci[0] * cj[0] + ci[1] * cj[1] + ci[2] * cj[2] - (1.0 if i == j else 0.0)))
+    det = m00 * (m11 * m22 - m12 * m21) - m01 * (m10 * m22 - m12 * m20) + m02 * (m10 * m21 - m11 * m20)
+    if not (worst <= ROTATION_ATOL and det > 0.0):  # also False for nan: the vectorised path raises
+        return None
+    tr = m00 + m11 + m22
+    cand = (
+        (1.0 + tr, m21 - m12, m02 - m20, m10 - m01),
+        (m21 - m12, 1.0 + m00 - m11 - m22, m01 + m10, m02 + m20),
+        (m02 - m20, m01 + m10, 1.0 - m00 + m11 - m22, m12 + m21),
+        (m10 - m01, m02 + m20, m12 + m21, 1.0 - m00 - m11 + m22),
+    )
+    keys = (tr, m00, m11, m22)
+    pivot = max(range(4), key=keys.__getitem__)  # first of equal maxima, as np.argmax
+    w, x, y, z = cand[pivot]
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
+    sign = -1.0 if w / norm < 0.0 else 1.0
+    return np.array([sign * w / norm, sign * x / norm, sign * y / norm, sign * z / norm])
 
 
 def quat_from_axis_angle(axis, angle_rad) -> np.ndarray:
@@ -247,6 +364,9 @@ def quat_from_rotvec(rv) -> np.ndarray:
 
 def quat_to_rotvec(q) -> np.ndarray:
     """Logarithm ``r = θ n`` (..., 3) of unit quaternions, shortest: ``θ = 2 atan2(|v|, |w|) ∈ [0, π]``."""
+    single = _log4(q)
+    if single is not None:
+        return np.array(single)
     a = check_quat(q)
     a = np.where(a[..., :1] < 0.0, -a, a)  # q ≡ -q: take the w >= 0 representative
     w = a[..., :1]
@@ -291,6 +411,11 @@ def quat_error_rotvec(q_target, q_current) -> np.ndarray:
 
     ``r = log(q_target ⊗ q_current*)``, shortest path (``|r| <= π``); unit quaternions (..., 4).
     """
+    t, c = _unit4(q_target), _unit4(q_current)
+    if t is not None and c is not None:
+        single = _log4(_mul4(t, (c[0], -c[1], -c[2], -c[3])))
+        if single is not None:
+            return np.array(single)
     qt = check_quat(q_target, name="q_target")
     qc = check_quat(q_current, name="q_current")
     return quat_to_rotvec(quat_mul(qt, quat_conj(qc)))
@@ -303,6 +428,12 @@ def slerp(q0, q1, t) -> np.ndarray:
     outside [0, 1] extrapolate). ``q(0) = q0``; ``q(1) = ±q1`` (same rotation; the sign
     of ``q0`` is kept, so a sweep over t is sign-continuous).
     """
+    a1, b1 = _unit4(q0), _unit4(q1)
+    if a1 is not None and b1 is not None and isinstance(t, (float, int, np.floating, np.integer)) and math.isfinite(t):
+        rel = _log4(_mul4((a1[0], -a1[1], -a1[2], -a1[3]), b1))
+        if rel is not None:
+            tt = float(t)
+            return np.array(_mul4(a1, _exp4(tt * rel[0], tt * rel[1], tt * rel[2])))
     a = check_quat(q0, name="q0")
     b = check_quat(q1, name="q1")
     tt = as_finite_array(t, "t", ())
@@ -359,6 +490,16 @@ def quat_to_rpy(q) -> np.ndarray:
     ``yaw = atan2(2(wz + xy), 1 - 2(y² + z²))``. At pitch = ±π/2 (gimbal lock) only
     ``roll ∓ yaw`` is determined.
     """
+    single = _unit4(q)
+    if single is not None:
+        w, x, y, z = single
+        return np.array(
+            [
+                math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y)),
+                math.asin(min(max(2.0 * (w * y - x * z), -1.0), 1.0)),
+                math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)),
+            ]
+        )
     w, x, y, z = np.moveaxis(check_quat(q), -1, 0)
     roll = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
     pitch = np.arcsin(np.clip(2.0 * (w * y - x * z), -1.0, 1.0))

@@ -6,6 +6,6 @@ when a robot connects.
 """
 
 from .config_hclm_dual_sim import HCLMDualSimConfig
-from .hclm_dual_sim import CAMERA_NAMES, HCLMDualSim, RobotExtras, connected_robot
+from .hclm_dual_sim import HCLMDualSim, RobotExtras, connected_robot
 
-__all__ = ["CAMERA_NAMES", "HCLMDualSim", "HCLMDualSimConfig", "RobotExtras", "connected_robot"]
+__all__ = ["HCLMDualSim", "HCLMDualSimConfig", "RobotExtras", "connected_robot"]

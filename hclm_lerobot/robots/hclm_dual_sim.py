@@ -37,16 +37,14 @@ import numpy as np
 from lerobot.robots.robot import Robot
 from lerobot.utils.errors import DeviceAlreadyConnectedError, DeviceNotConnectedError
 
-from hclm_lerobot.datasets.policy_frame import PolicyFrame, WorldTargets
+from hclm_lerobot.datasets.policy_frame import CAMERA_NAMES, PolicyFrame, WorldTargets
 from hclm_lerobot.datasets.schema import ACTION_NAMES, STATE_DIM, STATE_NAMES
 from hclm_lerobot.errors import ActionError
 
 from .config_hclm_dual_sim import HCLMDualSimConfig
 
-__all__ = ["CAMERA_NAMES", "HCLMDualSim", "RobotExtras", "connected_robot"]
+__all__ = ["HCLMDualSim", "RobotExtras", "connected_robot"]
 
-# Observation keys of the wrist images; LeRobot prefixes them with "observation.images.".
-CAMERA_NAMES: tuple[str, str] = ("robot1_wrist", "robot2_wrist")
 # The announcement lerobot-record 0.6.1 logs before each recorded episode (lerobot_record.record).
 _RECORD_ANNOUNCEMENT = re.compile(r"^Recording episode (\d+)$")
 

@@ -11,7 +11,7 @@ stdout line):
   - ``wbc_tick_ms``: the reactive layer of one tick, both robots (kinematics + admittance + QP +
     execution: :attr:`TickInfo.reactive_ms`), ``{"median", "p99"}``;
   - ``mpc_solve_ms``: one MPC solve of both robots together (:attr:`TickInfo.mpc_ms` on the ticks
-    that solve), ``{"median", "p99"}``; ``mpc_solve_ms_per_robot`` the same per robot;
+    that solve), ``{"median", "p99"}``; ``mpc_solve_ms_per_robot`` one robot's solve;
   - ``sim_realtime_factor``: simulated seconds / wall seconds of the whole loop (physics at
     1 kHz, locomotion policies, WBC incl. MPC).
 
@@ -86,6 +86,18 @@ def _median_ms(fn: Callable[[], object], n: int) -> float:
 
 
 # ------------------------------------------------------------------------------------------ wbc
+def _timed(fn: Callable, sink: list[float]) -> Callable:
+    """``fn`` that also appends its wall time [ms] to ``sink``."""
+
+    def wrapper(*args, **kwargs):
+        t0 = time.perf_counter()
+        out = fn(*args, **kwargs)
+        sink.append((time.perf_counter() - t0) * 1e3)
+        return out
+
+    return wrapper
+
+
 def bench_wbc(sim_seconds: float) -> dict:
     """Walk both robots with moving arms through the full WBC (legged, MPC on); see the module doc."""
     from tqdm import tqdm
@@ -101,8 +113,12 @@ def bench_wbc(sim_seconds: float) -> dict:
     cfg = WBCConfig(locomotion=LocomotionConfig(mode="legged"))
     ctrl = WholeBodyController(scene, cfg)
     ctrl.set_obstacles([CircleObstacle(c, r) for c, r in OBSTACLES])
+    per_robot: list[float] = []  # [ms] each robot's KinematicMPC.solve, timed around the call
+    for mpc in ctrl.mpc:
+        mpc.solve = _timed(mpc.solve, per_robot)
     for _ in range(WARMUP_TICKS):
         ctrl.tick()
+    per_robot.clear()
     p0 = np.array([scene.ee_pose(i)[0] for i in range(2)])
     q0 = np.array([scene.ee_pose(i)[1] for i in range(2)])
 
@@ -129,7 +145,7 @@ def bench_wbc(sim_seconds: float) -> dict:
     return {
         "wbc_tick_ms": _stats(reactive),
         "mpc_solve_ms": mpc_pair,
-        "mpc_solve_ms_per_robot": {"median": round(mpc_pair["median"] / 2, 4)},
+        "mpc_solve_ms_per_robot": _stats(per_robot),
         "sim_realtime_factor": round(sim / wall, 3),
         "wbc": {
             "sim_seconds": round(sim, 3),
@@ -258,7 +274,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     seconds = args.seconds if args.seconds is not None else (3.0 if args.quick else 10.0)
     if not seconds > 0:
-        raise SystemExit(f"hclm-bench: --seconds must be > 0, got {seconds}")
+        build_parser().error(f"--seconds must be > 0, got {seconds}")
     sizes = {"render_frames": 10 if args.quick else 50, "policy_chunks": 3 if args.quick else 10,
              "dataset_frames": 20 if args.quick else 200}
 

@@ -1,7 +1,10 @@
 """``hclm-demo``: the main job on the embedded default.
 
-Builds the dual Go2+ARX5 scene, walks both robots while their arms move through a scripted
-motion, and writes an mp4 (third-person view + both wrist fisheye views).
+A full Dynamic Handover (kitchen) by the scripted expert through the whole-body controller
+(MPC + DCBF, velocity QP, cooperative admittance) on the legged robots (trained Go2 walking
+policy): robot A picks the bottle, both robots move, A hands it to B mid-air, B places it.
+Writes an mp4 (third-person view + both wrist fisheye views) and a rerun recording, and prints
+success and tracking figures (one JSON object as the last stdout line with ``--json``).
 """
 
 from __future__ import annotations
@@ -19,52 +22,78 @@ from hclm_lerobot.scripts._cli import emit
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hclm-demo", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--output-dir", type=Path, default=Path("outputs/demo"), help="where the video goes")
-    p.add_argument("--seconds", type=float, default=8.0, help="simulated duration [s]")
-    p.add_argument("--arena", default="kitchen", help="kitchen or warehouse")
+    p.add_argument("--output-dir", type=Path, default=Path("outputs/demo"), help="where the video and recording go")
+    p.add_argument("--task", default="handover_kitchen", help="scenario name (default: handover_kitchen)")
+    p.add_argument("--orientation", default="nominal", help="nominal or arbitrary")
+    p.add_argument("--seed", type=int, default=0)
     p.add_argument("--locomotion", default="legged", help="legged (trained Go2 policy) or ideal")
-    p.add_argument("--video-fps", type=int, default=20)
+    p.add_argument("--video-every", type=int, default=1, help="write every k-th 20 Hz step to the video")
+    p.add_argument("--no-video", action="store_true")
+    p.add_argument("--no-rerun", action="store_true")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last stdout line")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from hclm_lerobot.sim import arx5_params as arx
-    from hclm_lerobot.sim.scene import DualRobotScene, SceneConfig
+    from hclm_lerobot.tasks.session import Session, SessionConfig
     from hclm_lerobot.viz.video import VideoWriter, compose_frame
-    from hclm_lerobot.wbc.locomotion import LocomotionConfig, make_locomotion
 
-    scene = DualRobotScene(SceneConfig(arena=args.arena))
-    scene.reset(((0.0, 0.0, 0.0), (0.0, 1.2, 0.0)))
-    locos = [make_locomotion(scene, i, LocomotionConfig(mode=args.locomotion)) for i in (0, 1)]
+    session = Session(SessionConfig(task=args.task, orientation=args.orientation, seed=args.seed, locomotion=args.locomotion))
     out_dir = args.output_dir
     out_dir.mkdir(parents=True, exist_ok=True)
     video_path = out_dir / "demo.mp4"
-    ticks = int(round(args.seconds / scene.config.control_dt_s))
-    frame_every = max(1, round(1.0 / (args.video_fps * scene.config.control_dt_s)))
+    rrd_path = out_dir / "demo.rrd"
+    logger = None
+    if not args.no_rerun:
+        from hclm_lerobot.viz.rerun_log import RerunLogger
+
+        logger = RerunLogger(rrd_path, application_id="hclm-demo")
     start = time.perf_counter()
-    with VideoWriter(video_path, fps=args.video_fps) as video:
-        for k in tqdm(range(ticks), desc="hclm-demo", file=sys.stderr, disable=None):
-            t = k * scene.config.control_dt_s
-            for i, loco in enumerate(locos):
-                loco.set_twist(np.array([0.3, 0.0, 0.25 * np.sin(0.5 * t + i)]) if t > 1.0 else np.zeros(3))
-                swing = np.array([0.6 * np.sin(0.8 * t + i), 0.3 * np.sin(0.6 * t), 0.3 * np.sin(0.6 * t), 0.4 * np.sin(t), 0.5 * np.sin(0.7 * t), 0.8 * np.sin(t)])
-                scene.set_arm_targets(i, arx.Q_NOMINAL + swing)
-                scene.set_gripper(i, float(np.sin(t) > 0))
-            scene.step()
-            if k % frame_every == 0:
-                video.append(compose_frame(scene.render_third_person(), [scene.render_wrist(0), scene.render_wrist(1)]))
+    session.reset(args.seed)
+    errors, f_int = [], []
+    video = None if args.no_video else VideoWriter(video_path, fps=round(20 / args.video_every))
+    progress = tqdm(total=round(session.time_limit_s * 20), desc="hclm-demo", file=sys.stderr, disable=None)
+    step = 0
+    try:
+        while not session.outcome.done:
+            action = session.expert_action()
+            session.step(action.pos, action.quat, action.gripper)
+            obs = session.observe(render=video is not None or logger is not None)
+            errors.append(np.linalg.norm(obs.ee_pos - action.pos, axis=1))
+            f_int.append(session.controller.internal_force_now())
+            if logger is not None:
+                logger.log_step(session.time_s, obs, action, f_int[-1])
+            if video is not None and step % args.video_every == 0:
+                video.append(compose_frame(session.scene.render_third_person(), list(obs.images)))
+            step += 1
+            progress.update(1)
+    finally:
+        progress.close()
+        if video is not None:
+            video.close()
+        if logger is not None:
+            logger.close()
     wall = time.perf_counter() - start
+    err = np.array(errors)
+    ticks = session.tick_log
     result = {
-        "video": str(video_path),
-        "frames": video.frames,
-        "sim_seconds": round(ticks * scene.config.control_dt_s, 3),
-        "wall_seconds": round(wall, 2),
-        "fallen": [scene.fallen(i) for i in (0, 1)],
-        "distance_walked_m": [float(np.linalg.norm(scene.base_pose(i)[0][:2] - np.array([0.0, 1.2 * i]))) for i in (0, 1)],
+        "task": args.task,
+        "success": bool(session.outcome.success),
+        "failure": session.outcome.reason,
+        "video": None if video is None else str(video_path),
+        "rerun": None if logger is None else str(rrd_path),
+        "sim_seconds": round(session.time_s, 2),
+        "wall_seconds": round(wall, 1),
+        "locomotion": args.locomotion,
+        "ee_tracking_error_m": {"median": [round(float(x), 4) for x in np.median(err, axis=0)],
+                                "p95": [round(float(x), 4) for x in np.percentile(err, 95, axis=0)]},
+        "peak_internal_force_n": round(float(max(f_int)), 2) if f_int else 0.0,
+        "wbc_tick_ms_median": round(float(np.median([t.reactive_ms for t in ticks])), 3) if ticks else None,
+        "mpc_failures": session.controller.stats["mpc_failures"],
+        "qp_failures": session.controller.stats["qp_failures"],
     }
-    scene.close()
+    session.close()
     emit(result, args.json)
     return 0
 

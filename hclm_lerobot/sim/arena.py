@@ -34,7 +34,7 @@ CONTAINER_HANDLE_RADIUS_M = 0.012
 CONTAINER_HANDLE_HALF_HEIGHT_M = 0.045
 CONTAINER_HANDLE_OFFSET_M = 0.11  # handle axis to container centre, along -x
 TABLE_HEIGHT_M = 0.36
-TABLE_HALF_SIZE_M = (0.25, 0.3)
+TABLE_RADIUS_M = 0.28  # round tables: their footprint is exactly the MPC's circular barrier
 PROP_FRICTION = (1.2, 0.02, 0.001)
 # Contype/conaffinity of props: touch the floor, furniture, trunks (bit 1) and arms (bit 2).
 PROP_CONTYPE, PROP_CONAFFINITY = 3, 1
@@ -105,11 +105,9 @@ def build_arena(name: str, offscreen_hw: tuple[int, int] = (480, 640)) -> mjcf.R
     for table in TASK_TABLES:
         body = root.worldbody.add("body", name=table, pos=[0, 0, 0])
         body.add(
-            "geom", name=f"{table}_top", type="box", pos=[0, 0, TABLE_HEIGHT_M / 2],
-            size=[TABLE_HALF_SIZE_M[0], TABLE_HALF_SIZE_M[1], TABLE_HEIGHT_M / 2], rgba=table_rgba,
-            contype=1, conaffinity=3,
+            "geom", name=f"{table}_top", type="cylinder", pos=[0, 0, TABLE_HEIGHT_M / 2],
+            size=[TABLE_RADIUS_M, TABLE_HEIGHT_M / 2], rgba=table_rgba, contype=1, conaffinity=3,
         )
-        body.add("site", name=f"{table}_target", pos=[0, 0, TABLE_HEIGHT_M + 0.001], size=[0.04, 0.001], type="cylinder", rgba=[0.1, 0.8, 0.2, 0.6])
     _add_props(root)
     return root
 

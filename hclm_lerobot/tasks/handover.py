@@ -2,8 +2,8 @@
 
 Nominal layout (before the global transform; A = robot1, B = robot2), metres:
 
-* A at (0, 0) facing +x; table A at (0.95, 0); the bottle stands on it 0.13 m before its centre.
-* B at (0.5, 2.5) facing −y; table B at (1.6, 1.9) with the target site 0.13 m before its centre.
+* A at (0, 0) facing +x; table A at (0.95, 0); the bottle stands on it 0.2 m before its centre.
+* B at (0.5, 2.5) facing −y; table B at (1.6, 1.9) with the target 0.2 m before its centre.
 * Handover point M = (0.5, 1.0, 0.70): A brings the bottle there (tool +y, grasping the lower
   part), and keeps moving it along +x during the exchange; B grasps the upper part from the +y side
   (tool −y), A lets go and retreats, B turns and places the bottle upright at the target.
@@ -28,7 +28,7 @@ BOTTLE_Z = arena_lib.TABLE_HEIGHT_M + arena_lib.BOTTLE_HALF_HEIGHT_M + 0.002
 GRASP_LOW_DZ = 0.0  # A grasps at the bottle's centre of mass
 GRASP_HIGH_DZ = 0.055  # B grasps its upper part
 APPROACH_M = 0.12
-TABLE_INSET_M = 0.13
+TABLE_INSET_M = 0.2  # bottle and target this far from their round table's centre (8 cm from the edge)
 HANDOVER_POINT = np.array([0.5, 1.0, 0.72])
 HANDOVER_DRIFT_M = 0.12  # M moves this far along +x while the bottle changes hands
 SUCCESS_RADIUS_M = 0.06

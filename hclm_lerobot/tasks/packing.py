@@ -4,7 +4,7 @@ Nominal layout (before the global transform; A = robot1, B = robot2), metres:
 
 * A at (0, 0) facing +x; table A at (0.95, 0) with the container on it, its handle (a vertical
   bar 0.11 m from the container's centre) towards A;
-* B at (0, 2.0) facing +x; table B at (0.95, 2.0) with the bottle 0.13 m before its centre;
+* B at (0, 2.0) facing +x; table B at (0.95, 2.0) with the bottle 0.2 m before its centre;
 * A lifts the container by its handle and holds it at P = (0.5, 1.0, 0.62) (tool +y), B picks the
   bottle, brings it over the container from the +y side (tool −y), lowers it in and lets go.
 
@@ -31,7 +31,7 @@ CONTAINER_Z = TABLE_H + arena_lib.CONTAINER_HALF_HEIGHT_M + 0.002
 HANDLE_DZ = 0.01  # handle centre above the container centre
 BOTTLE_GRASP_DZ = 0.055  # B holds the bottle's upper part
 APPROACH_M = 0.12
-TABLE_INSET_M = 0.13
+TABLE_INSET_M = 0.2
 HOLD_POINT = np.array([0.5, 1.0, 0.62])
 RIM_CLEARANCE_M = 0.03
 
@@ -49,7 +49,7 @@ class CooperativePacking(Scenario):
         b = np.array([0.0, 2.0]) + j(0.05)
         ta = np.array([0.95, 0.0]) + j(0.03)
         tb = np.array([0.95, 2.0]) + j(0.03)
-        container = np.array([ta[0] - 0.02, ta[1], CONTAINER_Z]) + np.array([*j(0.02), 0.0])
+        container = np.array([ta[0] - 0.1, ta[1], CONTAINER_Z]) + np.array([*j(0.02), 0.0])
         bottle = np.array([tb[0] - TABLE_INSET_M, tb[1], BOTTLE_Z]) + np.array([*j(0.02), 0.0])
         base = (
             (*g.point(a).tolist(), g.yaw(float(rng.uniform(-0.1, 0.1)))),

@@ -13,8 +13,11 @@ from hclm_lerobot.sim.scene import DualRobotScene
 from hclm_lerobot.tasks.base import ExpertContext, Layout, Orientation, Outcome, Pose, ScriptedExpert
 from hclm_lerobot.wbc.mpc import CircleObstacle
 
-# A table seen from above by the MPC: a circle of its half width (robots approach a long side).
-TABLE_KEEP_OUT_RADIUS_M = 0.22
+# A (round) table seen from above by the MPC and the QP barrier.
+TABLE_KEEP_OUT_RADIUS_M = arena_lib.TABLE_RADIUS_M
+# A contact counts as a collision when it presses harder than this [N] (a leg brushing a table
+# is not one), or when a trunk is involved.
+COLLISION_FORCE_N = 20.0
 FLOOR_DROP_HEIGHT_M = 0.15  # a prop whose centre is below this lies on the floor
 
 
@@ -89,11 +92,15 @@ class Scenario(ABC):
 
 
 def robot_collision(scene: DualRobotScene) -> bool:
-    """A trunk or leg touching a table or the other robot (arms and grippers excluded)."""
+    """A trunk touching a table or the other robot, or a leg pressing on one (arms excluded)."""
     m, d = scene.model, scene.data
     tables = {m.geom(f"{t}_top").id for t in arena_lib.TASK_TABLES}
+    import mujoco
+
     body_robot = {int(b): i for i, h in enumerate(scene.robots) for b in h.body_ids}
+    trunks = {h.trunk_body for h in scene.robots}
     arm_geom_group = 1  # arm and gripper primitives render in group 1
+    force = np.zeros(6)
     for k in range(d.ncon):
         c = d.contact[k]
         g1, g2 = int(c.geom1), int(c.geom2)
@@ -101,9 +108,13 @@ def robot_collision(scene: DualRobotScene) -> bool:
         r2 = body_robot.get(int(m.geom_bodyid[g2]))
         legs1 = r1 is not None and m.geom_group[g1] != arm_geom_group
         legs2 = r2 is not None and m.geom_group[g2] != arm_geom_group
-        if (legs1 and g2 in tables) or (legs2 and g1 in tables):
+        hit = (legs1 and g2 in tables) or (legs2 and g1 in tables) or (legs1 and legs2 and r1 != r2)
+        if not hit:
+            continue
+        if int(m.geom_bodyid[g1]) in trunks or int(m.geom_bodyid[g2]) in trunks:
             return True
-        if legs1 and legs2 and r1 != r2:
+        mujoco.mj_contactForce(m, d, k, force)
+        if force[0] > COLLISION_FORCE_N:
             return True
     return False
 

@@ -202,6 +202,7 @@ class AdmittanceConfig:
     max_rate_rad_s: float = DEFAULT_MAX_RATE_RAD_S
     f_int_des: tuple[float, ...] = field(default=(0.0,) * (N_ARMS * WRENCH_DIM))
     enabled: bool = True
+    deadband_n: float = 0.0  # soft deadband on each arm's internal-force error [N]
 
     def __post_init__(self) -> None:
         for name in ("damping_n_s_per_m", "damping_nm_s_per_rad", "max_speed_m_s", "max_rate_rad_s"):
@@ -216,6 +217,12 @@ class AdmittanceConfig:
     def damping_diag(self) -> np.ndarray:
         """Diagonal of one arm's ``K_d`` (6,): [N·s/m ×3, N·m·s/rad ×3]."""
         return np.array([self.damping_n_s_per_m] * 3 + [self.damping_nm_s_per_rad] * 3)
+
+
+def _shrink_norm(v: np.ndarray, deadband: float) -> np.ndarray:
+    """Soft deadband on rows of v (..., 3): ``v (1 - d/|v|)`` for ``|v| > d``, else 0."""
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v * np.maximum(0.0, 1.0 - deadband / np.maximum(n, 1e-300))
 
 
 def _clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
@@ -266,6 +273,12 @@ class CooperativeAdmittance:
         f_c = w.reshape(-1)  # (12,)
         self._last_f_int = (P @ f_c).reshape(N_ARMS, WRENCH_DIM)
         err = (P @ (f_c - self._f_des)).reshape(N_ARMS, WRENCH_DIM)
+        # Deadband: force errors below the sensor's bias level [N] (and torques below a tenth of
+        # it [N m]) produce no yield, so a biased reading does not make the grasp drift.
+        db = self.config.deadband_n
+        if db > 0:
+            err[:, :3] = _shrink_norm(err[:, :3], db)
+            err[:, 3:] = _shrink_norm(err[:, 3:], 0.1 * db)
         twist = err / self.config.damping_diag
         twist[:, :3] = _clip_norm(twist[:, :3], self.config.max_speed_m_s)
         twist[:, 3:] = _clip_norm(twist[:, 3:], self.config.max_rate_rad_s)

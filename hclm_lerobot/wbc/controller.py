@@ -93,7 +93,8 @@ class WBCConfig:
     base_freedom: tuple[float, float, float] | None = (0.05, 0.05, 0.1)
     qp: VelocityQPConfig = field(default_factory=VelocityQPConfig)
     mpc: MPCConfig = field(default_factory=MPCConfig)
-    admittance: AdmittanceConfig = field(default_factory=AdmittanceConfig)
+    admittance: AdmittanceConfig = field(default_factory=lambda: AdmittanceConfig(deadband_n=2.0))
+    admittance_return_s: float = 2.0  # time constant of the yield offsets' return [s]
     locomotion: LocomotionConfig = field(default_factory=LocomotionConfig)
 
     def __post_init__(self) -> None:
@@ -254,9 +255,10 @@ class WholeBodyController:
             self.kin[i].update(base[i][0], base[i][1], q_arm[i])
             ee_now[i] = self.kin[i].ee_pose()
         adm_twist, f_int_norm = self._admittance(ee_now, target)
-        self._adm_offset += adm_twist * cfg.tick_dt_s
-        if not np.any(adm_twist):
-            self._adm_offset *= 0.98  # bleed off a released object's offsets
+        # Yield offsets integrate the admittance twist and leak back with time constant tau
+        # (an admittance with a spring: D x' + (D/tau) x = f), so sensor bias cannot drift the grasp.
+        leak = cfg.tick_dt_s / (cfg.admittance_return_s if np.any(adm_twist) else 0.2)
+        self._adm_offset += adm_twist * cfg.tick_dt_s - leak * self._adm_offset
 
         # 4. reactive QP and 5. execution
         qp_failed = [False, False]

@@ -17,7 +17,7 @@ import numpy as np
 import placo
 
 from hclm_lerobot.errors import GeometryError
-from hclm_lerobot.geometry import check_quat, matrix_to_quat, pose_to_matrix
+from hclm_lerobot.geometry import check_quat, matrix_to_quat, quat_to_matrix
 from hclm_lerobot.sim import arx5_params as arx
 from hclm_lerobot.sim.urdf import EE_FRAME, arm_urdf_path
 
@@ -37,6 +37,10 @@ class RobotKinematics:
         self._robot = placo.RobotWrapper(str(arm_urdf_path()))
         self._rot_base = np.eye(3)
         self._arm_names = arx.ARM_JOINT_NAMES
+        # Pinocchio configuration [p (3), quat (x, y, z, w), arm (6)], written in one assignment
+        # (the same as set_T_world_fbase + set_joint per joint, at a fraction of the cost).
+        self._q = np.array(self._robot.state.q, dtype=float)
+        self._arm_index = np.array([self._robot.get_joint_offset(name) for name in self._arm_names])
 
     def update(self, base_pos: np.ndarray, base_quat: np.ndarray, q_arm: np.ndarray) -> None:
         """Set the configuration: trunk position [m], trunk quaternion (w, x, y, z), arm [rad]."""
@@ -44,14 +48,16 @@ class RobotKinematics:
         q_arm = np.asarray(q_arm, dtype=float)
         if base_pos.shape != (3,) or q_arm.shape != (arx.N_ARM,):
             raise GeometryError(f"need base_pos (3,) and q_arm ({arx.N_ARM},), got {base_pos.shape}, {q_arm.shape}")
-        if not (np.all(np.isfinite(base_pos)) and np.all(np.isfinite(q_arm))):
+        if not (np.isfinite(base_pos).all() and np.isfinite(q_arm).all()):
             raise GeometryError("kinematics input must be finite")
         quat = check_quat(base_quat)
-        t = pose_to_matrix(base_pos, quat)
-        self._rot_base = t[:3, :3]
-        self._robot.set_T_world_fbase(t)
-        for name, value in zip(self._arm_names, q_arm, strict=True):
-            self._robot.set_joint(name, float(value))
+        self._rot_base = quat_to_matrix(quat)
+        q = self._q
+        q[0:3] = base_pos
+        q[3:6] = quat[1:]
+        q[6] = quat[0]
+        q[self._arm_index] = q_arm
+        self._robot.state.q = q
         self._robot.update_kinematics()
 
     def ee_pose(self) -> EEPose:

@@ -1,4 +1,4 @@
-"""Proactive kinematic MPC of one robot with discrete control barrier functions (CasADi + proxsuite).
+"""Proactive kinematic MPC of one robot with discrete control barrier functions (CasADi + DAQP).
 
 Model. State ``x = [p_b, Θ_b, q]`` (12,): base position in the world [m], ZYX Euler angles
 (roll, pitch, yaw) [rad], arm joints [rad]. Input ``u = [v_b, Θ̇_b, q̇]`` (12,): world-frame base
@@ -17,7 +17,8 @@ Optimal control problem over the horizon ``N`` (stages ``k = 0..N``; ``x_0`` is 
            h_o(x_{k+1}) >= (1 − γ) h_o(x_k), k = 0..N−1  (DCBF, each barrier o)
 
 ``hold`` is the locomotion-held base height, roll and pitch (default: their current values in
-``x_0``). The inputs are **move-blocked**: ``u_k`` is constant over the blocks
+``x_0``; in a purely kinematic loop that integrates the MPC's own ``v_z``, roll and pitch rates,
+which a legged base does not execute, pass the standing values instead or they drift). The inputs are **move-blocked**: ``u_k`` is constant over the blocks
 ``cfg.input_blocks`` (default ``(1, 1, 2, 3, 3)`` stages for ``N = 10``, so 5 free inputs and the
 first one, the applied one, alone in its block); costs and barriers are still evaluated at every
 stage. Heading-frame speed rows use the yaw at the start of each block; the joint-position
@@ -44,12 +45,18 @@ condensed form (the blocked inputs are the only unknowns, ``12 n_blocks``). Each
    :meth:`KinematicMPC.reset`), projected onto the blocks (block means) and rolled out from the
    new ``x_0``: this is the linearisation point ``(X̄, V̄)`` and the warm start (the QP's unknown
    is ``δ = V − V̄``, started at 0);
-2. the EE residuals are linearised with CasADi (:func:`ee_residual_function`, from the table's
-   FK in :mod:`~hclm_lerobot.wbc.casadi_model`) and the cost becomes the Gauss–Newton QP
-   ``½ δᵀHδ + gᵀδ`` plus a Levenberg–Marquardt term ``μ‖δ‖²``;
+2. CasADi evaluates the Gauss–Newton terms ``AᵀA``, ``Aᵀr`` of every stage residual
+   (:func:`gauss_newton_function`, symbolic FK generated from the table in
+   :mod:`~hclm_lerobot.wbc.casadi_model`); condensed, they give the QP cost ``½ δᵀHδ + gᵀδ``
+   plus a Levenberg–Marquardt term ``μ‖δ‖²``;
 3. each barrier is linearised at ``X̄``: ``h(p) ≈ h(p̄) + ∇h(p̄)ᵀ(p − p̄)``;
-4. proxsuite solves the dense QP (:class:`MPCProblem`; one ``dense.QP`` object, ``update`` after
-   the first tick) and ``U = T(V̄ + δ)``; ``u0 = U[0]`` is the output.
+4. the dense QP (:class:`MPCProblem`, built by :meth:`KinematicMPC.build_problem`) is solved by
+   DAQP, a dual active-set solver, through CasADi's ``conic`` interface (built once, evaluated
+   through bound buffers), and ``U = T(V̄ + δ)``; ``u0 = U[0]`` is the output.
+
+Measured on the project's 2-core machine (``python -m hclm_lerobot.wbc._time_mpc``), DAQP was
+2–3× faster than proxsuite on this QP while the base speeds and joint rates saturate, and
+exact; proxsuite remains the solver of the reactive QP (:mod:`hclm_lerobot.wbc.qp`).
 
 Safety of the applied input: ``x_0`` is known, so ``h(x_0)`` is exact, and because ``h`` is
 convex its linearisation is a lower bound, ``h(x_1) >= h(p̄_1) + ∇h(p̄_1)ᵀ(p_1 − p̄_1)``. The
@@ -57,7 +64,8 @@ linearised stage-0 row therefore implies the true DCBF condition ``h(x_1) >= (1 
 for the applied input (up to the QP tolerance, covered by ``barrier_tightening_m2``). Rows of
 later stages are approximations, re-solved every tick.
 
-Failure: if the QP is not solved (status, non-finite result — an infeasible DCBF, e.g. when the
+Failure: if the QP is not solved (DAQP's exit flag, a non-finite result, or a solution that
+violates a bound or row by more than ``qp_feasibility_tol`` — an infeasible DCBF, e.g. when the
 robot already overlaps a barrier too deeply to leave it within one step), the shifted previous
 solution is returned with ``success=False`` and the status; it is *not* certified safe, and the
 controller should decide (e.g. hold). Unused obstacle slots are rows with zero coefficients and
@@ -75,7 +83,6 @@ from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
-import proxsuite
 
 from hclm_lerobot.errors import ConfigError, GeometryError
 from hclm_lerobot.sim.arx5_params import N_ARM, Q_NOMINAL
@@ -87,8 +94,11 @@ N_U = N_V  # input size, 12
 _N_EE_RES = 12  # EE residual rows: position (3) + vec(R) (9)
 _N_HOLD = 3  # z, roll, pitch, held by the locomotion controller
 _HOLD_INDEX = np.array([2, 3, 4])
-_INFINITE_BOUND = 1e20  # proxsuite takes finite bounds; this stands for "unbounded"
+_INFINITE_BOUND = 1e20  # stands for "unbounded" in the QP
 _DEFAULT_BLOCK_PATTERN = (1, 1, 2, 3)  # then blocks of 3 stages; N = 10 gives (1, 1, 2, 3, 3)
+# DAQP exit flags (daqp/include/constants.h)
+_DAQP_EXIT = {1: "OPTIMAL", 2: "SOFT_OPTIMAL", -1: "INFEASIBLE", -2: "CYCLING", -3: "UNBOUNDED",
+              -4: "ITERLIMIT", -5: "NONCONVEX", -6: "OVERDETERMINED_INITIAL"}
 
 
 class CircleObstacle(NamedTuple):
@@ -202,10 +212,11 @@ class MPCConfig:
     # R on [v_b (3) [s²/m²], Θ̇_b (3) [s²/rad²], q̇ (6) [s²/rad²]]
     effort_weight: tuple[float, ...] = (1.0, 1.0, 30.0, 10.0, 10.0, 0.5, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1)
     levenberg_marquardt: float = 1e-3  # μ in μ‖δ‖², a trust region on the RTI step
-    barrier_tightening_m2: float = 1e-6  # added to every linearised DCBF row (absorbs QP tolerance)
+    barrier_tightening_m2: float = 1e-5  # added to every linearised DCBF row (absorbs QP tolerance)
     limits: VelocityLimits = field(default_factory=VelocityLimits)
-    eps_abs: float = 1e-7
-    max_iter: int = 300
+    # accepted violation of a bound or row by the QP solution (DAQP's primal tolerance is 1e-6;
+    # keep it <= barrier_tightening_m2 so that the DCBF of the applied input still holds)
+    qp_feasibility_tol: float = 1e-5
 
     def __post_init__(self) -> None:
         if self.horizon < 1:
@@ -238,10 +249,13 @@ class MPCConfig:
         _check_weights("effort_weight", self.effort_weight, N_U, strictly_positive=True)
         if not isinstance(self.limits, VelocityLimits):
             raise ConfigError(f"{self.limits=} must be a VelocityLimits")
-        if not (math.isfinite(self.eps_abs) and self.eps_abs > 0):
-            raise ConfigError(f"{self.eps_abs=} must be finite and > 0")
-        if self.max_iter < 1:
-            raise ConfigError(f"{self.max_iter=} must be >= 1")
+        if not (math.isfinite(self.qp_feasibility_tol) and self.qp_feasibility_tol > 0):
+            raise ConfigError(f"{self.qp_feasibility_tol=} must be finite and > 0")
+        if self.qp_feasibility_tol > self.barrier_tightening_m2:
+            raise ConfigError(
+                f"{self.qp_feasibility_tol=} must be <= {self.barrier_tightening_m2=} (else an accepted QP "
+                "solution may break the DCBF of the applied input)"
+            )
 
     @property
     def blocks(self) -> tuple[int, ...]:
@@ -249,37 +263,51 @@ class MPCConfig:
         return tuple(self.input_blocks) if self.input_blocks is not None else _default_blocks(self.horizon)
 
 
-@functools.cache
-def ee_residual_function(n_stages: int) -> ca.Function:
-    """``ee_residual(X (12, n)) -> (Y (12, n), J (12, 12 n))`` over ``n`` stages.
+def _quat_to_matrix_casadi(quat):
+    """``R(q)`` (3, 3) of a unit quaternion ``(w, x, y, z)`` (symbolic)."""
+    w, x, y, z = quat[0], quat[1], quat[2], quat[3]
+    return ca.vertcat(
+        ca.horzcat(1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+        ca.horzcat(2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+        ca.horzcat(2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
+    )
 
-    ``Y[:, k] = [p_ee(x_k); vec(R_ee(x_k))]`` (``vec`` column-major) and ``J[:, 12k:12k+12]`` its
-    Jacobian with respect to ``x_k = [p_b, Θ_b, q]`` (Euler angles, not ω).
+
+def stage_residual(cfg: MPCConfig, x, p_ref, quat_ref, hold):
+    """Weighted stage residual ``r(x)`` (21,) whose squared norm is the stage cost (module doc).
+
+    ``r = [W_p (p_ee − p_ref); √(w_R/2) vec(R_ee − R_ref); √W_q (q − q_nom); √W_h ([z, roll, pitch] − hold)]``
+    (symbolic; ``vec`` column-major). ``p_ee, R_ee`` from :func:`~hclm_lerobot.wbc.casadi_model.ee_pose_casadi`.
+    """
+    pos, rot = ee_pose_casadi(x[0:3], x[3:6], x[6:12])
+    w_pos = ca.DM(cfg.ee_position_weight)
+    w_rot = math.sqrt(cfg.ee_orientation_weight / 2.0)
+    sqrt_wq = ca.DM(np.sqrt(cfg.posture_weight))
+    sqrt_wh = ca.DM(np.sqrt(cfg.base_hold_weight))
+    return ca.vertcat(
+        w_pos * (pos - p_ref),
+        w_rot * ca.vec(rot - _quat_to_matrix_casadi(quat_ref)),
+        sqrt_wq * (x[6:12] - ca.DM(cfg.q_nominal_rad)),
+        sqrt_wh * (x[2:5] - hold),
+    )
+
+
+@functools.cache
+def gauss_newton_function(cfg: MPCConfig) -> ca.Function:
+    """``gauss_newton(X (12,N), P_ref (3,N), Q_ref (4,N), Hold (3,N)) -> (Q (12,12N), b (12,N))``.
+
+    Per stage ``k`` (column ``k`` of each input): ``A = ∂r/∂x`` (21, 12) of :func:`stage_residual`
+    at ``x_k``, ``Q_k = AᵀA`` and ``b_k = Aᵀr``, the terms of the Gauss–Newton model
+    ``‖r + A Δx‖² = ‖r‖² + 2 b_kᵀΔx + Δxᵀ Q_k Δx`` of the stage cost. Cached per config.
     """
     x = ca.SX.sym("x", N_X)
-    pos, rot = ee_pose_casadi(x[0:3], x[3:6], x[6:12])
-    y = ca.vertcat(pos, ca.vec(rot))
-    single = ca.Function("ee_residual_1", [x], [y, ca.densify(ca.jacobian(y, x))])
-    return single.map(n_stages, "serial")
-
-
-def _quat_to_matrix(quat_wxyz: np.ndarray) -> np.ndarray:
-    """Rotation matrices (n, 3, 3) of unit quaternions (n, 4) ``(w, x, y, z)``.
-
-    ``R = I + 2 w [v]× + 2 [v]×²`` with ``v = (x, y, z)``, i.e. ``R = (w² − vᵀv) I + 2 v vᵀ + 2 w [v]×``.
-    """
-    w = quat_wxyz[:, 0]
-    v = quat_wxyz[:, 1:]
-    rot = 2.0 * v[:, :, None] * v[:, None, :]
-    rot[:, [0, 1, 2], [0, 1, 2]] += (w * w - np.sum(v * v, axis=1))[:, None]
-    wv = 2.0 * w[:, None] * v
-    rot[:, 0, 1] -= wv[:, 2]
-    rot[:, 1, 0] += wv[:, 2]
-    rot[:, 0, 2] += wv[:, 1]
-    rot[:, 2, 0] -= wv[:, 1]
-    rot[:, 1, 2] -= wv[:, 0]
-    rot[:, 2, 1] += wv[:, 0]
-    return rot
+    p_ref, quat_ref, hold = ca.SX.sym("p_ref", 3), ca.SX.sym("quat_ref", 4), ca.SX.sym("hold", _N_HOLD)
+    r = stage_residual(cfg, x, p_ref, quat_ref, hold)
+    a = ca.jacobian(r, x)
+    stage = ca.Function(
+        "gauss_newton_stage", [x, p_ref, quat_ref, hold], [ca.densify(a.T @ a), ca.densify(a.T @ r)]
+    )
+    return stage.map(cfg.horizon, "serial")
 
 
 def _as_array(name: str, value: object, shape: tuple[int, ...]) -> np.ndarray:
@@ -325,15 +353,19 @@ class KinematicMPC:
         n = c.horizon
         self._n = n
         self._n_slot = 1 + c.max_obstacles  # slot 0 = partner
-        # evaluate the mapped EE residual through a FunctionBuffer bound to these arrays (a plain
-        # call converts casadi.DM to numpy element by element, ~0.1 ms per output)
-        self._ee_in = np.zeros(N_X * n)  # column-major (12, N): stage-major x_1..x_N
-        self._ee_y = np.zeros(_N_EE_RES * n)
-        self._ee_jac = np.zeros(_N_EE_RES * N_X * n)
-        self._ee_buffer, self._ee_eval = ee_residual_function(n).buffer()
-        self._ee_buffer.set_arg(0, memoryview(self._ee_in))
-        self._ee_buffer.set_res(0, memoryview(self._ee_y))
-        self._ee_buffer.set_res(1, memoryview(self._ee_jac))
+        # Evaluate the mapped Gauss-Newton terms through a FunctionBuffer bound to these arrays
+        # (a plain call converts casadi.DM to numpy element by element, ~0.1 ms per output).
+        self._gn_x = np.zeros(N_X * n)  # column-major (12, N): x_1..x_N
+        self._gn_p = np.zeros(3 * n)
+        self._gn_quat = np.zeros(4 * n)
+        self._gn_hold = np.zeros(_N_HOLD * n)
+        self._gn_q = np.zeros(N_X * N_X * n)
+        self._gn_b = np.zeros(N_X * n)
+        self._gn_buffer, self._gn_eval = gauss_newton_function(c).buffer()
+        for i, arr in enumerate((self._gn_x, self._gn_p, self._gn_quat, self._gn_hold)):
+            self._gn_buffer.set_arg(i, memoryview(arr))
+        for i, arr in enumerate((self._gn_q, self._gn_b)):
+            self._gn_buffer.set_res(i, memoryview(arr))
         lim = c.limits.velocity_limit
         self._u_min, self._u_max = -lim, lim.copy()
         self._v_heading = np.asarray(c.limits.base_linear_speed_limit_m_s[:2], dtype=float)
@@ -343,15 +375,6 @@ class KinematicMPC:
         self._block_len = blocks.astype(float)
         self._block_start = np.concatenate([[0], np.cumsum(blocks)[:-1]])
         self._stage_block = np.repeat(np.arange(self._nb), blocks)  # (N,)
-        # linear residual rows of every stage: √W_q (q − q_nom) and √W_h ([z, roll, pitch] − hold)
-        self._sqrt_w_lin = np.sqrt(np.concatenate([c.posture_weight, c.base_hold_weight]))  # (9,)
-        select = np.zeros((N_ARM + _N_HOLD, N_X))
-        select[np.arange(N_ARM), 6 + np.arange(N_ARM)] = 1.0
-        select[N_ARM + np.arange(_N_HOLD), _HOLD_INDEX] = 1.0
-        self._a_lin = self._sqrt_w_lin[:, None] * select  # (9, 12)
-        self._w_pos = np.asarray(c.ee_position_weight, dtype=float)  # W_p multiplies the residual
-        self._w_rot = math.sqrt(c.ee_orientation_weight / 2.0)  # (w_R/2) ‖ΔR‖_F² = ‖√(w_R/2) vec ΔR‖²
-        self._q_nom = np.asarray(c.q_nominal_rad, dtype=float)
         self._r = np.asarray(c.effort_weight, dtype=float)
         nb = self._nb
         # Counting matrices that sum stage quantities into blocks (see build_problem):
@@ -379,7 +402,22 @@ class KinematicMPC:
         self._c_q = c_q.reshape(self._n_q_rows, self._n_var)
         self._block_end = self._block_start + blocks  # stage index (1..N) at each block's end
         self._diag = np.diag_indices(self._n_var)
-        self._qp: proxsuite.proxqp.dense.QP | None = None
+        self._h_diag = 2.0 * (np.outer(self._block_len, self._r) + c.levenberg_marquardt).reshape(-1)
+        self._g_effort = 2.0 * self._block_len[:, None] * self._r  # (nb, 12)
+        # the QP solver: CasADi's conic interface to DAQP, evaluated through bound buffers
+        self._qp_solver = ca.conic(
+            "mpc_qp", "daqp",
+            {"h": ca.Sparsity.dense(self._n_var, self._n_var), "a": ca.Sparsity.dense(self._n_in, self._n_var)},
+            {"error_on_fail": True},
+        )
+        qp_buffer, self._qp_eval = self._qp_solver.buffer()
+        self._qp_in = {k: np.zeros(self._qp_solver.nnz_in(k)) for k in self._qp_solver.name_in()}
+        self._qp_out = {k: np.zeros(self._qp_solver.nnz_out(k)) for k in self._qp_solver.name_out()}
+        for k, arr in self._qp_in.items():
+            qp_buffer.set_arg(self._qp_solver.index_in(k), memoryview(arr))
+        for k, arr in self._qp_out.items():
+            qp_buffer.set_res(self._qp_solver.index_out(k), memoryview(arr))
+        self._qp_buffer = qp_buffer  # keep the buffer (and the arrays it points to) alive
         self._u_prev: np.ndarray | None = None  # (N, 12), last returned input trajectory
 
     @property
@@ -388,9 +426,8 @@ class KinematicMPC:
         return self._n
 
     def reset(self) -> None:
-        """Forget the previous solution (next linearisation point: zero input) and the QP object."""
+        """Forget the previous solution (the next linearisation point is zero input)."""
         self._u_prev = None
-        self._qp = None
 
     # ------------------------------------------------------------------ inputs
     def _barriers(self, partner_traj: np.ndarray | None, obstacles: Sequence[Obstacle]) -> Barriers:
@@ -408,6 +445,8 @@ class KinematicMPC:
             centers[:, 0] = _as_array("partner_traj", partner_traj, (n + 1, 2))
             scale[0, 0] = c.robot_radius_m + c.partner_radius_m + c.margin_m
         for i, obs in enumerate(obstacles, start=1):
+            if not isinstance(obs, CircleObstacle | BoxObstacle):
+                raise GeometryError(f"obstacle {i - 1} is a {type(obs).__name__}; use CircleObstacle or BoxObstacle")
             active[i] = True
             centers[:, i] = _as_array(f"obstacle {i - 1} centre", obs.center_xy_m, (2,))
             if isinstance(obs, BoxObstacle):
@@ -416,31 +455,25 @@ class KinematicMPC:
                     raise GeometryError(f"obstacle {i - 1}: half extents {half} must be > 0")
                 is_box[i] = True
                 scale[i] = (half + rho) * 2.0 ** (1.0 / c.box_norm_order)
-            elif isinstance(obs, CircleObstacle):
+            else:
                 r = float(obs.radius_m)
                 if not (math.isfinite(r) and r > 0):
                     raise GeometryError(f"obstacle {i - 1}: {r=} must be finite and > 0")
                 scale[i, 0] = r + rho
-            else:
-                raise GeometryError(f"obstacle {i - 1} is a {type(obs).__name__}; use CircleObstacle or BoxObstacle")
         return Barriers(active, is_box, centers, scale)
 
-    def _references(self, ee_ref_traj: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        ref = _as_array("ee_ref_traj", ee_ref_traj, (self._n + 1, 7))
-        quat = ref[1:, 3:]
-        norm = np.linalg.norm(quat, axis=1)
+    def _references(self, ee_ref_traj: np.ndarray) -> np.ndarray:
+        """Validated stages 1..N of ``ee_ref_traj`` (N, 7), quaternions renormalised."""
+        ref = _as_array("ee_ref_traj", ee_ref_traj, (self._n + 1, 7))[1:].copy()
+        norm = np.sqrt(np.sum(ref[:, 3:] ** 2, axis=1))
         if np.any(np.abs(norm - 1.0) > 1e-3):
             raise GeometryError(f"ee_ref_traj quaternions (w, x, y, z) must be unit; norms {norm}")
-        rot = _quat_to_matrix(quat / norm[:, None])  # (N, 3, 3)
-        return ref[1:, :3], rot.transpose(0, 2, 1).reshape(self._n, 9)  # column-major vec(R)
+        ref[:, 3:] /= norm[:, None]
+        return ref
 
     def _rollout(self, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
         """``x_k = x_0 + Δt Σ_{j<k} u_j`` (N+1, 12)."""
         return x0 + self.cfg.dt_s * np.concatenate([np.zeros((1, N_X)), np.cumsum(u, axis=0)], axis=0)
-
-    def _block_sum(self, a: np.ndarray, axis: int) -> np.ndarray:
-        """Sum the stage axis ``axis`` (length N) over each input block."""
-        return np.add.reduceat(a, self._block_start, axis=axis)
 
     # ------------------------------------------------------------------ build
     def build_problem(
@@ -460,7 +493,7 @@ class KinematicMPC:
         n, dt, nb = self._n, c.dt_s, self._nb
         x0 = _as_array("x0", x0, (N_X,))
         hold = x0[_HOLD_INDEX] if base_hold is None else _as_array("base_hold", base_hold, (_N_HOLD,))
-        p_ref, r_ref = self._references(ee_ref_traj)
+        ref = self._references(ee_ref_traj)
         barriers = self._barriers(partner_traj, obstacles)
 
         # 1. linearisation point: shifted previous inputs, projected onto the blocks (block means)
@@ -468,33 +501,25 @@ class KinematicMPC:
             v_bar = np.zeros((nb, N_U))
         else:
             shifted = np.concatenate([self._u_prev[1:], self._u_prev[-1:]], axis=0)
-            v_bar = self._block_sum(shifted, 0) / self._block_len[:, None]
+            v_bar = np.add.reduceat(shifted, self._block_start, axis=0) / self._block_len[:, None]
         v_bar = np.clip(v_bar, self._u_min, self._u_max)
         u_bar = v_bar[self._stage_block]  # (N, 12)
         x_bar = self._rollout(x0, u_bar)  # (N+1, 12)
 
-        # 2. Gauss-Newton cost; per stage k = 1..N (array index k-1): residual r_k and Jacobian A_k
-        self._ee_in[:] = x_bar[1:].reshape(-1)
-        self._ee_eval()
-        y = self._ee_y.reshape(n, _N_EE_RES)  # (N, 12)
-        jac = self._ee_jac.reshape(n, N_X, _N_EE_RES).transpose(0, 2, 1)  # (N, 12 residuals, 12 states)
-        res_ee = np.concatenate([self._w_pos * (y[:, :3] - p_ref), self._w_rot * (y[:, 3:] - r_ref)], axis=1)
-        a_ee = np.concatenate([self._w_pos[None, :, None] * jac[:, :3], self._w_rot * jac[:, 3:]], axis=1)
-        lin_err = np.concatenate([x_bar[1:, 6:] - self._q_nom, x_bar[1:, _HOLD_INDEX] - hold], axis=1)
-        a = np.concatenate([a_ee, np.broadcast_to(self._a_lin, (n, *self._a_lin.shape))], axis=1)  # (N, 21, 12)
-        r = np.concatenate([res_ee, lin_err * self._sqrt_w_lin], axis=1)  # (N, 21)
-        # x_k − x̄_k = Δt Σ_{j<k} δu_j, so with S_m = Σ_{k>m} A_kᵀA_k the input Hessian block (j, l)
-        # is 2Δt² S_{max(j,l)} and the gradient 2Δt Σ_{k>j} A_kᵀ r_k; then sum over the blocks.
-        # Summed over the blocks: H_bc = 2Δt² Σ_m w_h[b,c,m] Q_m with Q_m = A_{m+1}ᵀA_{m+1}, and
-        # g_b = 2Δt Σ_m w_g[b,m] A_{m+1}ᵀ r_{m+1}.
-        at = a.transpose(0, 2, 1)  # (N, 12, 21)
-        q_blk = (at @ a).reshape(n, N_U * N_U)  # (N, 144)
-        h_v = (self._w_h @ q_blk).reshape(nb, nb, N_U, N_U)
-        H = 2.0 * dt * dt * h_v.transpose(0, 2, 1, 3).reshape(self._n_var, self._n_var)
+        # 2. Gauss-Newton cost. CasADi gives, per stage k = 1..N (array index m = k − 1),
+        # Q_m = A_kᵀA_k and b_m = A_kᵀr_k. With x_k − x̄_k = Δt Σ_{j<k} δu_j the input Hessian block
+        # (j, l) is 2Δt² Σ_{m >= max(j,l)} Q_m and the gradient 2Δt Σ_{m >= j} b_m; summed over the
+        # blocks: H_bc = 2Δt² Σ_m w_h[b,c,m] Q_m, g_b = 2Δt Σ_m w_g[b,m] b_m (counting matrices).
+        self._gn_x[:] = x_bar[1:].reshape(-1)
+        self._gn_p[:] = ref[:, :3].reshape(-1)
+        self._gn_quat[:] = ref[:, 3:].reshape(-1)
+        self._gn_hold.reshape(n, _N_HOLD)[:] = hold
+        self._gn_eval()
+        h_v = (self._w_h @ self._gn_q.reshape(n, N_U * N_U)).reshape(nb, nb, N_U, N_U)
+        H = (2.0 * dt * dt) * h_v.transpose(0, 2, 1, 3).reshape(self._n_var, self._n_var)
         # effort Σ_j u_jᵀRu_j = Σ_b len_b v_bᵀ R v_b, and the trust region μ‖δ‖²
-        H[self._diag] += 2.0 * (np.outer(self._block_len, self._r) + c.levenberg_marquardt).reshape(-1)
-        b_vec = (at @ r[:, :, None])[:, :, 0]  # (N, 12)
-        g = (2.0 * dt * (self._w_g @ b_vec) + 2.0 * self._block_len[:, None] * self._r * v_bar).reshape(-1)
+        H[self._diag] += self._h_diag
+        g = ((2.0 * dt) * (self._w_g @ self._gn_b.reshape(n, N_U)) + self._g_effort * v_bar).reshape(-1)
 
         # 3. constraints
         C, lo, hi = self._constraints(x0, x_bar, v_bar, barriers)
@@ -562,6 +587,9 @@ class KinematicMPC:
         ignored); ``partner_traj`` (N+1, 2) the partner's predicted planar base positions [m]
         (``None``: no partner); ``obstacles`` up to ``cfg.max_obstacles`` static obstacles;
         ``base_hold`` (3,) the held ``[z [m], roll, pitch [rad]]`` (default: those of ``x0``).
+
+        On failure ``u_pred`` is the previous input trajectory shifted by one stage and projected
+        onto the blocks (the linearisation point), ``success`` is False and ``status`` says why.
         """
         t_start = time.perf_counter()
         x0 = np.asarray(x0, dtype=float)
@@ -581,31 +609,38 @@ class KinematicMPC:
         return MPCResult(u[0].copy(), x_pred, u, delta is not None, time.perf_counter() - t_start, h_min, status)
 
     def _solve_qp(self, p: MPCProblem) -> tuple[str, np.ndarray | None]:
-        if self._qp is None:
-            qp = proxsuite.proxqp.dense.QP(self._n_var, 0, self._n_in, True)
-            s = qp.settings
-            s.eps_abs = self.cfg.eps_abs
-            s.eps_rel = 0.0
-            s.max_iter = self.cfg.max_iter
-            s.verbose = False
-            # proxsuite 0.8's infeasibility test gives false positives (see qp.py): off; an
-            # infeasible problem runs into max_iter and is reported as not solved.
-            s.eps_primal_inf = 0.0
-            s.eps_dual_inf = 0.0
-            # δ = 0 is the shifted previous solution; proxsuite's previous-result warm start
-            # (the last δ, relative to another linearisation point) measured slower than this.
-            s.initial_guess = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
-            qp.init(p.H, p.g, None, None, p.C, p.l, p.u, p.lb, p.ub)
-            self._qp = qp
-        else:
-            self._qp.update(
-                H=p.H, g=p.g, C=p.C, l=p.l, u=p.u, l_box=p.lb, u_box=p.ub,
-                mu_in=self._qp.settings.default_mu_in, rho=self._qp.settings.default_rho,
-            )
-        self._qp.solve()
-        status = self._qp.results.info.status.name
-        delta = np.array(self._qp.results.x, dtype=float)
-        if status != "PROXQP_SOLVED" or not np.all(np.isfinite(delta)):
-            self._qp = None  # start cold next tick
-            return status, None
-        return status, delta
+        """Solve ``p`` with DAQP (exact dual active set); ``(status, δ)`` or ``(status, None)`` on failure.
+
+        The solution is also checked independently: finite, and within ``qp_feasibility_tol``
+        of every bound and row.
+        """
+        ins = self._qp_in
+        ins["h"][:] = p.H.reshape(-1)  # symmetric: row- and column-major agree
+        ins["g"][:] = p.g
+        ins["a"][:] = p.C.reshape(-1, order="F")
+        ins["lba"][:], ins["uba"][:] = p.l, p.u
+        ins["lbx"][:], ins["ubx"][:] = p.lb, p.ub
+        try:
+            self._qp_eval()
+        except RuntimeError:
+            return self._failure_status(p), None
+        delta = self._qp_out["x"].copy()
+        if not np.all(np.isfinite(delta)):
+            return "NON_FINITE_SOLUTION", None
+        cd = p.C @ delta
+        violation = max(
+            float(np.max(p.lb - delta)), float(np.max(delta - p.ub)),
+            float(np.max(p.l - cd, initial=0.0)), float(np.max(cd - p.u, initial=0.0)),
+        )
+        if violation > self.cfg.qp_feasibility_tol:
+            return f"CONSTRAINT_VIOLATION_{violation:.1e}", None
+        return "SOLVED", delta
+
+    def _failure_status(self, p: MPCProblem) -> str:
+        """Re-run a failed QP through the plain (slow) call to read DAQP's exit flag."""
+        try:
+            self._qp_solver(h=p.H, g=p.g, a=p.C, lba=p.l, uba=p.u, lbx=p.lb, ubx=p.ub)
+        except RuntimeError:
+            pass
+        flag = self._qp_solver.stats().get("return_status", "unknown")
+        return f"DAQP_FAILED_{_DAQP_EXIT.get(flag, flag)}"

@@ -42,6 +42,7 @@ caller (the 100 Hz controller) turns it into a hold (zero base twist, arm hold) 
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -103,6 +104,12 @@ def _positive_tuple(name: str, value: tuple[float, ...], size: int) -> None:
         raise ConfigError(f"{name}={value!r} must be {size} finite values > 0")
 
 
+def _read_only(values) -> np.ndarray:
+    arr = np.array(values, dtype=float)
+    arr.setflags(write=False)
+    return arr
+
+
 @dataclass(frozen=True)
 class VelocityLimits:
     """Velocity and joint-position limits shared by the QP and the MPC (one source of truth).
@@ -129,28 +136,29 @@ class VelocityLimits:
         if np.any(lo > hi):
             raise ConfigError(f"{self.q_lower_rad=} must be <= {self.q_upper_rad=} element-wise")
 
-    @property
+    # The arrays below are computed once per (frozen) instance and are read-only: copy to modify.
+    @functools.cached_property
     def velocity_limit(self) -> np.ndarray:
-        """Symmetric world-frame box ``|ν| <= velocity_limit`` (12,).
+        """Symmetric world-frame box ``|ν| <= velocity_limit`` (12,), read-only.
 
         ``[hypot(v_fwd, v_lat)] * 2, v_z, ω_x, ω_y, ω_z, q̇_max (6)``; the planar entries are the
         circumscribed radius of the heading-frame rectangle (see :func:`heading_velocity_constraint`).
         """
         v_fwd, v_lat, v_z = self.base_linear_speed_limit_m_s
         v_xy = math.hypot(v_fwd, v_lat)
-        return np.array(
-            [v_xy, v_xy, v_z, *self.base_angular_rate_limit_rad_s, *self.arm_velocity_limit_rad_s], dtype=float
+        return _read_only(
+            [v_xy, v_xy, v_z, *self.base_angular_rate_limit_rad_s, *self.arm_velocity_limit_rad_s]
         )
 
-    @property
+    @functools.cached_property
     def q_lower(self) -> np.ndarray:
-        """Arm joint lower limits (6,) [rad]."""
-        return np.asarray(self.q_lower_rad, dtype=float)
+        """Arm joint lower limits (6,) [rad], read-only."""
+        return _read_only(self.q_lower_rad)
 
-    @property
+    @functools.cached_property
     def q_upper(self) -> np.ndarray:
-        """Arm joint upper limits (6,) [rad]."""
-        return np.asarray(self.q_upper_rad, dtype=float)
+        """Arm joint upper limits (6,) [rad], read-only."""
+        return _read_only(self.q_upper_rad)
 
 
 @dataclass(frozen=True)
@@ -197,10 +205,12 @@ def velocity_bounds(q: np.ndarray, cfg: VelocityQPConfig) -> Bounds:
     """
     q = _finite_vector("q", q, N_ARM)
     limit = cfg.limits.velocity_limit
-    lower, upper = -limit.copy(), limit.copy()
+    lower, upper = -limit, limit.copy()
     qd_max = limit[6:]
-    lower[6:] = np.clip((cfg.limits.q_lower - q) / cfg.dt_s, -qd_max, qd_max)
-    upper[6:] = np.clip((cfg.limits.q_upper - q) / cfg.dt_s, -qd_max, qd_max)
+    qd_min = lower[6:].copy()
+    # clip(x, −q̇_max, q̇_max) written as minimum(maximum(·)), which is what np.clip computes
+    lower[6:] = np.minimum(np.maximum((cfg.limits.q_lower - q) / cfg.dt_s, qd_min), qd_max)
+    upper[6:] = np.minimum(np.maximum((cfg.limits.q_upper - q) / cfg.dt_s, qd_min), qd_max)
     return Bounds(lower, upper)
 
 
@@ -237,7 +247,7 @@ def _check_task(task: Task) -> tuple[np.ndarray, np.ndarray, float]:
         raise GeometryError(f"task {task.name!r}: J has shape {J.shape}, expected (k, {N_V})")
     if e.shape != (J.shape[0],):
         raise GeometryError(f"task {task.name!r}: target_velocity has shape {e.shape}, expected ({J.shape[0]},)")
-    if not (np.all(np.isfinite(J)) and np.all(np.isfinite(e))):
+    if not (np.isfinite(J).all() and np.isfinite(e).all()):
         raise GeometryError(f"task {task.name!r}: J or target_velocity contains non-finite values")
     w = float(task.weight)
     if not (math.isfinite(w) and w >= 0):
@@ -249,11 +259,44 @@ def _check_interval(name: str, lower: np.ndarray, upper: np.ndarray, size: int) 
     lo, hi = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
     if lo.shape != (size,) or hi.shape != (size,):
         raise GeometryError(f"{name}: lower {lo.shape} / upper {hi.shape} must both have shape ({size},)")
-    if np.any(np.isnan(lo)) or np.any(np.isnan(hi)):
-        raise GeometryError(f"{name}: bounds contain NaN")
-    if np.any(lo > hi):
+    if not (lo <= hi).all():  # False for NaN too; say which
+        if np.isnan(lo).any() or np.isnan(hi).any():
+            raise GeometryError(f"{name}: bounds contain NaN")
         raise GeometryError(f"{name}: lower > upper at {np.flatnonzero(lo > hi).tolist()}")
-    return np.clip(lo, -_INFINITE_BOUND, _INFINITE_BOUND), np.clip(hi, -_INFINITE_BOUND, _INFINITE_BOUND)
+    return _clip_bound(lo), _clip_bound(hi)
+
+
+def _clip_bound(x: np.ndarray) -> np.ndarray:
+    """``clip(x, ±_INFINITE_BOUND)`` as a new array (two ufunc calls; ``np.clip`` costs more)."""
+    out = np.maximum(x, -_INFINITE_BOUND)
+    return np.minimum(out, _INFINITE_BOUND, out=out)
+
+
+def _stack_constraints(constraints: Sequence[Constraint]) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """``(C, l, u)`` of all constraint rows, checked in one pass; None if any check fails.
+
+    The checks are those of the per-constraint loop in :func:`build_qp` (shapes, finite ``C``,
+    no NaN bound, ``lower <= upper``), done on the stacked arrays; a failure returns None so
+    that the loop names the offending constraint. Bounds are clipped to ``±_INFINITE_BOUND``.
+    """
+    if not constraints:
+        return np.zeros((0, N_V)), np.zeros(0), np.zeros(0)
+    rows, lows, ups = [], [], []
+    for con in constraints:
+        C = np.asarray(con.C, dtype=float)
+        lo, hi = np.asarray(con.lower, dtype=float), np.asarray(con.upper, dtype=float)
+        if C.ndim != 2 or C.shape[1] != N_V or lo.shape != (C.shape[0],) or hi.shape != (C.shape[0],):
+            return None
+        rows.append(C)
+        lows.append(lo)
+        ups.append(hi)
+    C_all = np.concatenate(rows)
+    l_all = np.concatenate(lows)
+    u_all = np.concatenate(ups)
+    # NaN bounds make `l <= u` False, so this one comparison also rejects them
+    if not (np.isfinite(C_all).all() and (l_all <= u_all).all()):
+        return None
+    return C_all, _clip_bound(l_all), _clip_bound(u_all)
 
 
 def build_qp(
@@ -270,9 +313,14 @@ def build_qp(
     g = np.zeros(N_V)
     for task in tasks:
         J, e, w = _check_task(task)
-        H += w * J.T @ J
-        g -= w * J.T @ e
+        wjt = w * J.T
+        H += wjt @ J
+        g -= wjt @ e
     lb, ub = _check_interval("bounds", bounds.lower, bounds.upper, N_V)
+    stacked = _stack_constraints(constraints)
+    if stacked is not None:
+        return QPProblem(H, g, lb, ub, *stacked)
+    # something is wrong with the constraints: check them one by one for the precise error
     rows, lows, ups = [], [], []
     for k, con in enumerate(constraints):
         C = np.asarray(con.C, dtype=float)
@@ -345,7 +393,10 @@ class VelocityQP:
                 u=problem.u if n_in else None,
                 l_box=problem.lb,
                 u_box=problem.ub,
-                update_preconditioner=True,
+                # Keep the equilibration computed at init: recomputing it costs more than the
+                # solve, and the stopping test is on the unscaled residuals and duality gap, so
+                # the accuracy does not depend on it (it only conditions the iterations).
+                update_preconditioner=False,
                 # Restart the proximal parameters: proxsuite keeps the last solve's (tiny) mu_in,
                 # with which a warm start can be wrongly declared primal infeasible.
                 mu_in=self._qp.settings.default_mu_in,
@@ -355,7 +406,7 @@ class VelocityQP:
         self._qp.solve()
         status = self._qp.results.info.status
         nu = np.array(self._qp.results.x, dtype=float)
-        if status != proxsuite.proxqp.PROXQP_SOLVED or nu.shape != (N_V,) or not np.all(np.isfinite(nu)):
+        if status != proxsuite.proxqp.PROXQP_SOLVED or nu.shape != (N_V,) or not np.isfinite(nu).all():
             self.reset()
             raise SolverError(f"velocity QP not solved (status {status}); the controller should hold this tick")
-        return np.clip(nu, problem.lb, problem.ub)
+        return np.minimum(np.maximum(nu, problem.lb, out=nu), problem.ub, out=nu)  # clip into [lb, ub]

@@ -1,0 +1,145 @@
+"""``hclm-eval``: N seeded trials of a task x orientation x frame, with the expert or a policy.
+
+Trial k uses seed SEED + k (the layout, and with --orientation arbitrary the global yaw and shift).
+``--policy expert`` runs the scripted expert; ``--policy PATH`` loads an ``hclm_diffusion``
+checkpoint (a pretrained_model folder, or a training output folder: its checkpoints/last is used)
+and runs it with asynchronous inference: a background thread computes the next action chunk from
+the latest observation while the 20 Hz loop keeps executing the current chunk through the
+whole-body controller. ``--latency-ms L`` delays every chunk by ceil(L / 50 ms) policy steps of
+*simulated* time (results are deterministic); the actions whose time has passed are dropped.
+
+The policy's frame (BW or W) comes from its config; ``--frame`` must agree with it when given.
+With --json the last stdout line is one JSON object:
+{"task", "orientation", "frame", "policy", "trials", "successes", "success_rate", "failures", "seeds", ...}
+
+Example:
+    hclm-eval --task handover_kitchen --orientation arbitrary --policy outputs/train/handover \\
+        --trials 20 --seed 100 --json
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from hclm_lerobot.errors import HclmError
+from hclm_lerobot.scripts._cli import emit
+
+EXPERT = "expert"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="hclm-eval", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--task", required=True, help="handover_kitchen, handover_warehouse, carrying or packing")
+    p.add_argument("--orientation", choices=("nominal", "arbitrary"), default="nominal")
+    p.add_argument("--frame", type=str.upper, choices=("BW", "W"), default=None, help="policy frame (default: the policy's; BW for the expert)")
+    p.add_argument("--policy", default=EXPERT, help="'expert' or a checkpoint folder")
+    p.add_argument("--trials", type=int, default=20, help="number of trials (trial k: seed SEED + k)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--locomotion", choices=("legged", "ideal"), default="legged")
+    p.add_argument("--latency-ms", type=float, default=0.0, help="artificial inference latency [ms, simulated time]")
+    p.add_argument("--max-steps", type=int, default=None, help="end each trial after this many 20 Hz steps (a failure: max_steps)")
+    p.add_argument("--device", default=None, help="torch device for the policy (default: the checkpoint's if available, else cpu)")
+    p.add_argument("--rerun", type=Path, default=None, help="write a rerun recording (.rrd) of all trials")
+    p.add_argument("--json", action="store_true", help="print one JSON object as the last stdout line")
+    return p
+
+
+def _percentiles(values: list[float]) -> dict[str, float] | None:
+    if not values:
+        return None
+    return {"median": round(float(np.median(values)), 3), "p99": round(float(np.percentile(values, 99)), 3)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.trials < 1:
+        parser.error(f"--trials must be >= 1, got {args.trials}")
+    if args.max_steps is not None and args.max_steps < 1:
+        parser.error(f"--max-steps must be >= 1, got {args.max_steps}")
+
+    from tqdm import tqdm
+
+    from hclm_lerobot.envs.rollout import AsyncChunkPolicy, ExpertController, latency_steps, run_trial
+    from hclm_lerobot.tasks.session import Session, SessionConfig
+
+    try:
+        delay = latency_steps(args.latency_ms)
+        SessionConfig(task=args.task, orientation=args.orientation, locomotion=args.locomotion)  # validates names
+        if args.policy == EXPERT:
+            controller = ExpertController()
+            frame = args.frame or "BW"
+            camera_hw = (32, 32)  # only rendered for --rerun
+        else:
+            controller = AsyncChunkPolicy(args.policy, latency_ms=args.latency_ms, device=args.device)
+            frame = controller.frame.name
+            if args.frame is not None and args.frame != frame:
+                raise HclmError(f"--frame {args.frame} disagrees with the policy, which was trained in frame {frame}.")
+            camera_hw = controller.image_hw or (32, 32)
+    except HclmError as exc:
+        parser.error(str(exc))
+
+    logger = None
+    if args.rerun is not None:
+        from hclm_lerobot.viz.rerun_log import RerunLogger
+
+        logger = RerunLogger(args.rerun)
+    session = Session(
+        SessionConfig(
+            task=args.task,
+            orientation=args.orientation,
+            seed=args.seed,
+            locomotion=args.locomotion,
+            camera_height=camera_hw[0],
+            camera_width=camera_hw[1],
+            render_cameras=controller.needs_images or logger is not None,
+        )
+    )
+    start = time.perf_counter()
+    results = []
+    try:
+        bar = tqdm(range(args.trials), desc="hclm-eval", unit="trial", file=sys.stderr)
+        for k in bar:
+            seed = args.seed + k
+            results.append(run_trial(session, controller, seed, args.max_steps, logger, log_prefix=f"trial_{k}"))
+            bar.set_postfix(successes=sum(r.success for r in results))
+    finally:
+        controller.close()
+        session.close()
+        if logger is not None:
+            logger.close()
+
+    successes = sum(r.success for r in results)
+    result = {
+        "task": args.task,
+        "orientation": args.orientation,
+        "frame": frame,
+        "policy": args.policy if args.policy == EXPERT else str(controller.path),
+        "trials": len(results),
+        "successes": successes,
+        "success_rate": successes / len(results),
+        "failures": dict(Counter(r.reason for r in results if not r.success)),
+        "seeds": [r.seed for r in results],
+        "locomotion": args.locomotion,
+        "latency_ms": args.latency_ms,
+        "latency_steps": delay,
+        "steps": [r.steps for r in results],
+        "wall_s": round(time.perf_counter() - start, 3),
+    }
+    if args.policy != EXPERT:
+        result["inference_ms"] = _percentiles(controller.stats.inference_ms)
+        result["inference_wait_ms"] = round(controller.stats.wait_ms, 3)
+    if logger is not None:
+        result["rerun"] = str(args.rerun)
+    emit(result, args.json)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,111 @@
+"""``hclm-train``: ``lerobot-train`` with the HCLM diffusion policy plugin loaded.
+
+Every argument except ``--frame`` and ``--json`` goes to ``lerobot-train`` unchanged (run as
+``python -m lerobot.scripts.lerobot_train`` with this interpreter; its output goes to stderr).
+These defaults are added unless the command line sets them already:
+
+    --policy.type=hclm_diffusion             (not with --policy.path or --config_path)
+    --policy.discover_packages_path=hclm_lerobot
+    --policy.push_to_hub=false
+    --wandb.enable=false
+    --dataset.video_backend=pyav             (torchcodec needs a system FFmpeg)
+
+``--frame BW|W`` sets ``--policy.frame`` (BW: canonical, the default of the policy; W: world).
+
+Example:
+    hclm-train --dataset.repo_id=local/handover --dataset.root=data/handover \\
+        --output_dir=outputs/train/handover --steps=20000 --frame BW --json
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from hclm_lerobot.scripts._cli import emit
+
+LEROBOT_TRAIN_MODULE = "lerobot.scripts.lerobot_train"
+DEFAULTS: tuple[tuple[str, str], ...] = (
+    ("--policy.type", "hclm_diffusion"),
+    ("--policy.discover_packages_path", "hclm_lerobot"),
+    ("--policy.push_to_hub", "false"),
+    ("--wandb.enable", "false"),
+    ("--dataset.video_backend", "pyav"),
+)
+# With one of these the policy config comes from a checkpoint: no --policy.type may be added.
+_POLICY_FROM_CHECKPOINT = ("--policy.path", "--config_path")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="hclm-train",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        allow_abbrev=False,
+        epilog="All other arguments are lerobot-train's (see lerobot-train --help).",
+    )
+    p.add_argument("--frame", type=str.upper, choices=("BW", "W"), default=None, help="policy frame (sets --policy.frame)")
+    p.add_argument("--json", action="store_true", help="print one JSON object as the last stdout line")
+    return p
+
+
+def _given(flag: str, args: list[str]) -> str | None:
+    """The value of ``--flag=value`` / ``--flag value`` in ``args``, "" for a bare flag, None if absent."""
+    for i, a in enumerate(args):
+        if a.startswith(flag + "="):
+            return a.split("=", 1)[1]
+        if a == flag:
+            return args[i + 1] if i + 1 < len(args) and not args[i + 1].startswith("--") else ""
+    return None
+
+
+def lerobot_train_args(forwarded: list[str], frame: str | None) -> list[str]:
+    """``forwarded`` plus the defaults it does not set (see the module docstring)."""
+    args = list(forwarded)
+    if frame is not None:
+        if _given("--policy.frame", args) is not None:
+            raise ValueError("give the frame once: --frame or --policy.frame")
+        args.append(f"--policy.frame={frame}")
+    from_checkpoint = any(_given(flag, args) is not None for flag in _POLICY_FROM_CHECKPOINT)
+    for flag, value in DEFAULTS:
+        if flag == "--policy.type" and from_checkpoint:
+            continue
+        if _given(flag, args) is None:
+            args.append(f"{flag}={value}")
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    ours, forwarded = parser.parse_known_args(sys.argv[1:] if argv is None else argv)
+    if "-h" in forwarded or "--help" in forwarded:
+        parser.print_help(sys.stderr)
+    try:
+        args = lerobot_train_args(forwarded, ours.frame)
+    except ValueError as exc:
+        parser.error(str(exc))
+    cmd = [sys.executable, "-m", LEROBOT_TRAIN_MODULE, *args]
+    print(f"hclm-train: {shlex.join(cmd)}", file=sys.stderr, flush=True)
+    start = time.perf_counter()
+    # lerobot-train's own stdout goes to our stderr: with --json our stdout holds just the result.
+    proc = subprocess.run(cmd, stdout=sys.stderr, check=False)
+    output_dir = _given("--output_dir", args)
+    checkpoint = Path(output_dir) / "checkpoints" / "last" / "pretrained_model" if output_dir else None
+    result = {
+        "returncode": proc.returncode,
+        "output_dir": output_dir,
+        "checkpoint": str(checkpoint) if checkpoint is not None and checkpoint.is_dir() else None,
+        "frame": _given("--policy.frame", args) or ("BW" if _given("--policy.type", args) == "hclm_diffusion" else None),
+        "wall_s": round(time.perf_counter() - start, 3),
+        "lerobot_train_args": args,
+    }
+    emit(result, ours.json)
+    return proc.returncode
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
