@@ -30,6 +30,8 @@ from lerobot.utils.errors import DeviceAlreadyConnectedError, DeviceNotConnected
 from lerobot.utils.feature_utils import hw_to_dataset_features
 
 from hclm_lerobot.datasets import schema
+from hclm_lerobot.datasets.policy_frame import PolicyFrame
+from hclm_lerobot.geometry import CanonicalFrame
 from hclm_lerobot.envs import HCLMEnvConfig
 from hclm_lerobot.envs.rollout import ChunkSchedule, latency_steps
 from hclm_lerobot.errors import ActionError, ConfigError
@@ -206,6 +208,54 @@ def test_teleop_action_is_applied_and_returned(robot, teleop):
     scaled = dict(action, **{f"robot2.ee.q{c}": -2.0 * action[f"robot2.ee.q{c}"] for c in "wxyz"})
     back = _state(robot.send_action(scaled))
     np.testing.assert_allclose(back[schema.QUAT_SLICES[1]], -vec[schema.QUAT_SLICES[1]], atol=1e-9)
+
+
+def test_robot_parks_when_the_episode_ends(robot, teleop):
+    """Once the episode is over (here: the bottle dropped to the floor) send_action validates but
+    no longer steps the simulation, and returns the held targets, until the next reset."""
+    robot.reset_episode(8)
+    held = robot.send_action(teleop.get_action())
+    _, quat = robot.session.scene.prop_pose("bottle")
+    pos = robot.extras().base_pose_world[0, :3] + np.array([0.0, -1.0, 0.0])
+    robot.session.scene.set_prop_pose("bottle", np.array([pos[0], pos[1], 0.05]), quat)
+    robot.send_action(teleop.get_action())
+    assert robot.outcome.done and robot.outcome.reason == "drop"
+    before = _sim_snapshot(robot)
+    again = robot.send_action(teleop.get_action())
+    after = _sim_snapshot(robot)
+    np.testing.assert_array_equal(before[0], after[0])
+    assert before[2:] == after[2:]
+    assert again != held  # the last applied targets (of the dropping step), not the first
+    with pytest.raises(ActionError):
+        robot.send_action(dict(again, **{"robot1.ee.x": float("nan")}))
+    robot.reset_episode()
+    assert not robot.outcome.done
+
+
+def test_policy_frame_round_trips_and_world_frame_is_the_identity():
+    """BW: action_to_world ∘ world_to_action_keep_sign is the identity (signs included) and the state
+    of T_ref · x is x; W: the state is the world pose itself."""
+    rng = np.random.default_rng(0)
+    rot = Rotation.random(random_state=rng)
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = rot.as_matrix(), rng.normal(size=3)
+    pos = rng.normal(size=(2, 3))
+    quat = Rotation.random(2, random_state=rng).as_quat(scalar_first=True)
+    quat[0] *= -1.0 if quat[0, 0] > 0 else 1.0  # a negative w to keep track of
+    grip = np.array([0.0, 1.0])
+    bw, w = PolicyFrame("BW"), PolicyFrame("W")
+    for view in (bw, w):
+        view.begin_episode(CanonicalFrame(T))
+    vec = bw.world_to_action_keep_sign(pos, quat, grip)
+    back = bw.action_to_world(vec)
+    np.testing.assert_allclose(back.pos, pos, atol=1e-12)
+    np.testing.assert_allclose(back.quat, quat, atol=1e-12)
+    world_pos = rot.apply(pos) + T[:3, 3]
+    world_quat = (rot * Rotation.from_quat(quat, scalar_first=True)).as_quat(scalar_first=True)
+    state = bw.state(world_pos, world_quat, grip)
+    np.testing.assert_allclose(state[schema.POS_SLICES[0]], pos[0], atol=1e-12)
+    assert state[schema.QUAT_SLICES[0]][0] >= 0.0  # first observation: w >= 0
+    np.testing.assert_allclose(w.state(world_pos, world_quat, grip)[schema.POS_SLICES[1]], world_pos[1], atol=0)
 
 
 # --- frames -----------------------------------------------------------------------------------------

@@ -66,10 +66,13 @@ def carrying_session():
 
 
 def test_drop_is_reported(carrying_session):
-    """Both grippers opening while the rod is lifted drops it: the episode ends with reason 'drop'."""
+    """Both grippers opening while the rod is carried away from the table drops it: reason 'drop'."""
     s = carrying_session
     s.reset(2)
     while s.expert.segment.name != "carry":
+        act = s.expert_action()
+        s.step(act.pos, act.quat, act.gripper)
+    for _ in range(80):  # carried well clear of the table
         act = s.expert_action()
         s.step(act.pos, act.quat, act.gripper)
     pos, quat = s.observe(render=False).ee_pos, s.observe(render=False).ee_quat

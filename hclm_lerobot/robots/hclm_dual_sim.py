@@ -37,7 +37,7 @@ import numpy as np
 from lerobot.robots.robot import Robot
 from lerobot.utils.errors import DeviceAlreadyConnectedError, DeviceNotConnectedError
 
-from hclm_lerobot.datasets.policy_frame import CAMERA_NAMES, PolicyFrame, WorldTargets
+from hclm_lerobot.datasets.policy_frame import CAMERA_NAMES, PolicyFrame
 from hclm_lerobot.datasets.schema import ACTION_NAMES, STATE_DIM, STATE_NAMES
 from hclm_lerobot.errors import ActionError
 
@@ -196,11 +196,6 @@ class HCLMDualSim(Robot):
         """How many episodes were started since connecting, minus one."""
         return self._episode_index
 
-    @property
-    def frame(self) -> PolicyFrame:
-        """The frame conversions in use (shared with the teleoperator)."""
-        return self._view
-
     def reset_episode(self, seed: int | None = None) -> None:
         """Start the next episode: seed ``config.seed + k`` for the k-th, or ``seed`` if given."""
         session = self.session
@@ -294,11 +289,6 @@ class HCLMDualSim(Robot):
         world = self.session.expert_action()
         vec = self._view.world_to_action(world.pos, world.quat, world.gripper)
         return {name: float(v) for name, v in zip(ACTION_NAMES, vec, strict=True)}
-
-    def world_targets(self, action: Mapping[str, Any]) -> WorldTargets:
-        """The world-frame targets an action dict stands for (validated like ``send_action``)."""
-        self._require_connected()
-        return self._view.action_to_world(self.action_vector(action))
 
     def _require_connected(self) -> None:
         if self._session is None:

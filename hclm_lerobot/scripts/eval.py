@@ -31,6 +31,7 @@ from hclm_lerobot.errors import HclmError
 from hclm_lerobot.scripts._cli import emit
 
 EXPERT = "expert"
+DEFAULT_CAMERA_SIZE = 128  # [px], as recorded by default
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -44,6 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--locomotion", choices=("legged", "ideal"), default="legged")
     p.add_argument("--latency-ms", type=float, default=0.0, help="artificial inference latency [ms, simulated time]")
     p.add_argument("--max-steps", type=int, default=None, help="end each trial after this many 20 Hz steps (a failure: max_steps)")
+    p.add_argument("--camera-size", type=int, default=None, help="wrist image size [px] (default: the policy's; 128)")
     p.add_argument("--device", default=None, help="torch device for the policy (default: the checkpoint's if available, else cpu)")
     p.add_argument("--rerun", type=Path, default=None, help="write a rerun recording (.rrd) of all trials")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last stdout line")
@@ -72,16 +74,20 @@ def main(argv: list[str] | None = None) -> int:
     try:
         delay = latency_steps(args.latency_ms)
         SessionConfig(task=args.task, orientation=args.orientation, locomotion=args.locomotion)  # validates names
+        size = args.camera_size or DEFAULT_CAMERA_SIZE
+        camera_hw = (size, size)  # rendered for --rerun, or for a policy with cameras
         if args.policy == EXPERT:
             controller = ExpertController()
             frame = args.frame or "BW"
-            camera_hw = (32, 32)  # only rendered for --rerun
         else:
             controller = AsyncChunkPolicy(args.policy, latency_ms=args.latency_ms, device=args.device)
             frame = controller.frame.name
             if args.frame is not None and args.frame != frame:
                 raise HclmError(f"--frame {args.frame} disagrees with the policy, which was trained in frame {frame}.")
-            camera_hw = controller.image_hw or (32, 32)
+            if controller.image_hw is not None:
+                if args.camera_size is not None and (size, size) != controller.image_hw:
+                    raise HclmError(f"--camera-size {size} disagrees with the policy's cameras {controller.image_hw}.")
+                camera_hw = controller.image_hw
     except HclmError as exc:
         parser.error(str(exc))
 

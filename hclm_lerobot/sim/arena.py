@@ -17,6 +17,8 @@ from hclm_lerobot.errors import ConfigError
 ARENAS = ("kitchen", "warehouse")
 PROPS = ("bottle", "rod", "container")
 TASK_TABLES = ("table_a", "table_b")
+OBSTACLE_BODY = "obstacle"  # a mocap cylinder the perturbations can drop into a base's path
+OBSTACLE_HALF_HEIGHT_M = 0.3
 
 # Prop dimensions [m] and masses [kg].
 BOTTLE_RADIUS_M = 0.028
@@ -108,6 +110,8 @@ def build_arena(name: str, offscreen_hw: tuple[int, int] = (480, 640)) -> mjcf.R
             "geom", name=f"{table}_top", type="cylinder", pos=[0, 0, TABLE_HEIGHT_M / 2],
             size=[TABLE_RADIUS_M, TABLE_HEIGHT_M / 2], rgba=table_rgba, contype=1, conaffinity=3,
         )
+    obstacle = root.worldbody.add("body", name=OBSTACLE_BODY, mocap="true", pos=[6.0, -6.0, OBSTACLE_HALF_HEIGHT_M])
+    obstacle.add("geom", name=f"{OBSTACLE_BODY}_geom", type="cylinder", size=[0.15, OBSTACLE_HALF_HEIGHT_M], rgba=[0.9, 0.5, 0.1, 1])
     _add_props(root)
     return root
 

@@ -139,6 +139,8 @@ class DualRobotScene:
         self._prop_qpos = {p: int(self.model.jnt_qposadr[self.model.joint(f"{p}_free").id]) for p in arena_lib.PROPS}
         self._prop_dof = {p: int(self.model.jnt_dofadr[self.model.joint(f"{p}_free").id]) for p in arena_lib.PROPS}
         self._prop_body = {p: self.model.body(p).id for p in arena_lib.PROPS}
+        self._obstacle_body = self.model.body(arena_lib.OBSTACLE_BODY).id
+        self._obstacle_geom = self.model.geom(f"{arena_lib.OBSTACLE_BODY}_geom").id
         self._table_body = {t: self.model.body(t).id for t in arena_lib.TASK_TABLES}
         self.time_s = 0.0
 
@@ -213,6 +215,7 @@ class DualRobotScene:
             self.set_prop_pose(prop, np.array([-6.0 + 1.0 * i, -8.0, 0.2]), np.array([1.0, 0, 0, 0]))
         for i, table in enumerate(arena_lib.TASK_TABLES):
             self.set_table_pose(table, 4.0 + 1.0 * i, -8.0, 0.0)
+        self.place_obstacle(None)
         mujoco.mj_forward(m, d)
         for h in self.robots:
             lowest = min(float(d.geom_xpos[g][2] - m.geom_size[g][0]) for g in h.foot_geoms)
@@ -252,6 +255,23 @@ class DualRobotScene:
     def add_substep_callback(self, fn: Callable[[], None]) -> None:
         """Run ``fn`` before every physics step (e.g. a leg PD loop at 1 kHz)."""
         self._substep_callbacks.append(fn)
+
+    def remove_substep_callback(self, fn: Callable[[], None]) -> None:
+        if fn in self._substep_callbacks:
+            self._substep_callbacks.remove(fn)
+
+    def place_obstacle(self, center_xy_m: np.ndarray | None, radius_m: float = 0.15) -> None:
+        """Put the (mocap) cylinder obstacle at ``center_xy_m`` with ``radius_m``; None parks it."""
+        m, d = self.model, self.data
+        mocap = int(m.body_mocapid[self._obstacle_body])
+        if center_xy_m is None:
+            d.mocap_pos[mocap] = [6.0, -6.0, arena_lib.OBSTACLE_HALF_HEIGHT_M]
+            return
+        if not 0.02 <= radius_m <= 1.0:
+            raise ConfigError(f"{radius_m=} must be in [0.02, 1] m")
+        m.geom_size[self._obstacle_geom, 0] = radius_m
+        m.geom_rbound[self._obstacle_geom] = float(np.hypot(radius_m, arena_lib.OBSTACLE_HALF_HEIGHT_M))
+        d.mocap_pos[mocap] = [center_xy_m[0], center_xy_m[1], arena_lib.OBSTACLE_HALF_HEIGHT_M]
 
     def clear_substep_callbacks(self) -> None:
         self._substep_callbacks.clear()

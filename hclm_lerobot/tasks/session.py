@@ -8,7 +8,8 @@ One :meth:`Session.step` is one policy period (50 ms = 5 WBC ticks = 50 physics 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -19,7 +20,7 @@ from hclm_lerobot.sim.camera import FisheyeConfig
 from hclm_lerobot.sim.scene import DualRobotScene, SceneConfig
 from hclm_lerobot.tasks.base import Orientation, Outcome
 from hclm_lerobot.tasks.registry import make_scenario
-from hclm_lerobot.wbc.controller import EETargets, TickInfo, WBCConfig, WholeBodyController
+from hclm_lerobot.wbc.controller import EETargets, TickInfo, WBCConfig, WholeBodyController, validate_targets
 from hclm_lerobot.wbc.locomotion import LocomotionMode
 
 LEGGED_EXPERT_TIME_SCALE = 1.4
@@ -90,10 +91,27 @@ class Session:
         self.tick_log: list[TickInfo] = []
         self._rng = np.random.default_rng(cfg.seed)
         self.episode_seed = cfg.seed
+        self._episode_callbacks: list = []
+        self.perturbations: list = []
+        self.perturbation_state: dict = {}
 
     # -- episodes ------------------------------------------------------------------------------
-    def reset(self, seed: int | None = None) -> Observation:
-        """New episode: sample a layout (seeded), place everything, let the robots settle."""
+    def add_substep_callback(self, fn) -> None:
+        """A physics-rate callback that lives for the current episode only."""
+        self.scene.add_substep_callback(fn)
+        self._episode_callbacks.append(fn)
+
+    def reset(self, seed: int | None = None, perturbations: Sequence = ()) -> Observation:
+        """New episode: sample a layout (seeded), place everything, let the robots settle.
+
+        ``perturbations`` (see :mod:`hclm_lerobot.tasks.perturbations`) act during this episode;
+        their times count from the end of the settling phase.
+        """
+        for fn in self._episode_callbacks:
+            self.scene.remove_substep_callback(fn)
+        self._episode_callbacks = []
+        self.perturbations = list(perturbations)
+        self.perturbation_state: dict = {}
         if seed is not None:
             self._rng = np.random.default_rng(seed)
             self.episode_seed = seed
@@ -114,6 +132,8 @@ class Session:
         self.tick_log = []
         base_pos, base_quat = self.scene.base_pose(0)
         self.canonical = CanonicalFrame.from_base_pose(base_pos, base_quat)
+        for p in self.perturbations:
+            p.attach(self)
         return self.observe()
 
     def observe(self, render: bool | None = None) -> Observation:
@@ -151,7 +171,9 @@ class Session:
         """
         if self.controller is None:
             raise ConfigError("call reset() before step()")
-        applied = self.controller.set_targets(pos_world, quat_world, gripper)
+        target = validate_targets(pos_world, quat_world, gripper)  # ActionError before anything moves
+        drift = sum((p.offsets(self, self.time_s) for p in self.perturbations if hasattr(p, "offsets")), np.zeros((2, 3)))
+        applied = self.controller.set_targets(target.pos + drift, target.quat, target.gripper)
         self.last_gripper = applied.gripper.copy()
         self.controller.shared_object = shared_object if shared_object is not None else self._infer_shared(applied)
         try:
@@ -160,6 +182,8 @@ class Session:
             self.outcome = Outcome(True, False, "sim_error")
             raise
         self.time_s += self.controller.config.waypoint_dt_s
+        for p in self.perturbations:
+            p.on_step(self)
         self.outcome = self.scenario.evaluate(
             self.scene, self.layout, self.time_s, self.expert is not None and self.expert.finished, self.time_limit_s
         )

@@ -80,7 +80,7 @@ class WBCConfig:
     posture_gain_1_s: float = 1.0
     q_nominal_rad: tuple[float, ...] = field(default_factory=lambda: tuple(arx.Q_NOMINAL.tolist()))
     arm_leash_rad: float = 0.15
-    compensate_base_motion: bool = False  # feed measured base velocity forward (noisy on legs)
+    compensate_base_motion: bool = True  # feed the measured base twist forward through J_q⁺
     # With False the EE task acts on the arm only and the base follows the MPC reference alone.
     ee_task_moves_base: bool = True
     qp_dcbf_gamma_per_tick: float = 0.05
