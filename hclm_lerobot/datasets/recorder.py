@@ -64,8 +64,9 @@ __all__ = [
 ]
 
 # Cut-off of the demonstration smoothing [Hz] at the 20 Hz policy rate (Nyquist 10 Hz). The expert's
-# minimum-jerk segments last >= 0.5 s (content well below 2 Hz); 4 Hz keeps them intact and removes
-# the step-to-step tracking ripple of the whole-body controller. Order 2 per pass (filtfilt: 4).
+# moving segments are minimum-jerk profiles of >= 1 s (content below ~2 Hz); 4 Hz keeps them and
+# removes the step-to-step tracking ripple of the whole-body controller. The paper low-passes its
+# demonstrations without giving a cut-off; this one is ours. Order 2 per pass (4 after filtfilt).
 LOWPASS_CUTOFF_HZ = 4.0
 LOWPASS_ORDER = 2
 TRUNCATED = "truncated"  # EpisodeResult.reason of an episode cut by max_steps (kept, not a failure)

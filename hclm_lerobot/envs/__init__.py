@@ -1,10 +1,12 @@
 """LeRobot env plugin ``hclm`` and closed-loop rollouts.
 
 Importing this package registers env type ``hclm`` (``lerobot-eval --env.type=hclm`` with
-``--env.discover_packages_path=hclm_lerobot``); cheap, no side effects: the gymnasium env
-(``hclm_env.HCLMEnv``) and the rollout tools (``rollout``) are imported where they are used.
+``--env.discover_packages_path=hclm_lerobot``). Cheap and free of side effects: the simulation is
+built when an env is made. ``rollout`` (expert / async policy trials for ``hclm-eval``) is imported
+where it is used.
 """
 
 from .config_hclm_env import HCLMEnvConfig
+from .hclm_env import HCLMEnv
 
-__all__ = ["HCLMEnvConfig"]
+__all__ = ["HCLMEnv", "HCLMEnvConfig"]

@@ -121,7 +121,7 @@ class HCLMDualSim(Robot):
         self._view = PolicyFrame(config.frame)
         self._world_view = PolicyFrame("W")  # world-frame state for extras(), with its own sign memory
         self._episode_index = 0
-        self._held: np.ndarray | None = None  # (16,) last applied action, policy frame
+        self._held: np.ndarray | None = None  # (16,) last applied action, configured frame
         self._announcement_filter: _RecordAnnouncementFilter | None = None
 
     # -- features -------------------------------------------------------------------------------
@@ -193,11 +193,11 @@ class HCLMDualSim(Robot):
 
     @property
     def episode_index(self) -> int:
-        """How many episodes were started since connecting, minus one."""
+        """Index k of the current episode (0 after ``connect``; its seed is ``config.seed + k``)."""
         return self._episode_index
 
     def reset_episode(self, seed: int | None = None) -> None:
-        """Start the next episode: seed ``config.seed + k`` for the k-th, or ``seed`` if given."""
+        """Start the next episode (k + 1, seed ``config.seed + k + 1``), or one with ``seed`` (k unchanged)."""
         session = self.session
         if seed is None:
             self._episode_index += 1

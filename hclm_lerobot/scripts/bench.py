@@ -114,8 +114,8 @@ def bench_wbc(sim_seconds: float) -> dict:
     ctrl = WholeBodyController(scene, cfg)
     ctrl.set_obstacles([CircleObstacle(c, r) for c, r in OBSTACLES])
     per_robot: list[float] = []  # [ms] each robot's KinematicMPC.solve, timed around the call
-    for mpc in ctrl.mpc:
-        mpc.solve = _timed(mpc.solve, per_robot)
+    for solver in ctrl.mpc:
+        solver.solve = _timed(solver.solve, per_robot)
     for _ in range(WARMUP_TICKS):
         ctrl.tick()
     per_robot.clear()
@@ -123,7 +123,7 @@ def bench_wbc(sim_seconds: float) -> dict:
     q0 = np.array([scene.ee_pose(i)[1] for i in range(2)])
 
     n_waypoints = max(1, int(round(sim_seconds / cfg.waypoint_dt_s)))
-    reactive, mpc = [], []
+    reactive_ms, mpc_ms = [], []
     t_wall = time.perf_counter()
     for w in tqdm(range(n_waypoints), desc="hclm-bench wbc", file=sys.stderr, disable=None):
         t = (w + 1) * cfg.waypoint_dt_s
@@ -133,24 +133,25 @@ def bench_wbc(sim_seconds: float) -> dict:
         quat = np.stack([quat_mul(dq, q0[i]) for i in range(2)])
         ctrl.set_targets(pos, quat, np.array([float(np.sin(phase) > 0)] * 2))
         for info in ctrl.run_waypoint():
-            reactive.append(info.reactive_ms)
+            reactive_ms.append(info.reactive_ms)
             if info.mpc_ms > 0:
-                mpc.append(info.mpc_ms)
+                mpc_ms.append(info.mpc_ms)
     wall = time.perf_counter() - t_wall
     sim = n_waypoints * cfg.waypoint_dt_s
     fallen = [scene.fallen(i) for i in range(2)]
     walked = [float(scene.base_pose(i)[0][0] - ROBOT_START[i][0]) for i in range(2)]
     scene.close()
-    mpc_pair = _stats(mpc)
+    blocks = getattr(cfg.mpc, "blocks", None)  # move-blocked inputs, if the MPC has them
     return {
-        "wbc_tick_ms": _stats(reactive),
-        "mpc_solve_ms": mpc_pair,
+        "wbc_tick_ms": _stats(reactive_ms),
+        "mpc_solve_ms": _stats(mpc_ms),
         "mpc_solve_ms_per_robot": _stats(per_robot),
         "sim_realtime_factor": round(sim / wall, 3),
         "wbc": {
             "sim_seconds": round(sim, 3),
             "wall_seconds": round(wall, 3),
             "mpc_horizon": cfg.mpc.horizon,
+            "mpc_input_blocks": list(blocks) if blocks is not None else None,
             "mpc_period_ticks": cfg.mpc_period_ticks,
             "obstacles": len(OBSTACLES),
             "qp_failures": int(ctrl.stats["qp_failures"]),
@@ -168,15 +169,11 @@ def bench_render(n_frames: int) -> dict:
     scene = DualRobotScene()
     scene.reset(ROBOT_START)
     img = scene.render_wrist(0)  # creates the renderer (not timed)
-    k = [0]
-
-    def frame():
-        k[0] += 1
+    times = []
+    for k in range(n_frames):
         t0 = time.perf_counter()
-        scene.render_wrist(k[0] % 2)
-        return time.perf_counter() - t0
-
-    times = [frame() * 1e3 for _ in range(n_frames)]
+        scene.render_wrist(k % 2)
+        times.append((time.perf_counter() - t0) * 1e3)
     scene.close()
     return {"render_ms_per_frame": round(float(np.median(times)), 3), "render_hw": list(img.shape[:2])}
 

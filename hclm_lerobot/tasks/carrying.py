@@ -3,7 +3,7 @@
 Nominal layout (before the global transform), metres:
 
 * table A at (0, 0); the rod (0.9 m) lies on it along x, its ends overhanging the table by 0.2 m;
-* A = robot1 at (−1.0, 0) facing +x, B = robot2 at (1.0, 0) facing −x; each grasps the rod 0.07 m
+* A = robot1 at (−1.0, 0) facing +x, B = robot2 at (1.0, 0) facing −x; each grasps the rod 2.5 cm
   from its end (tool along the rod, fingers closing horizontally);
 * both lift the rod by 0.15 m and walk sideways (+y) 1.2 m, carrying it to the goal region
   (a disc of radius 0.15 m around (0, 1.2)), and hold it there.
@@ -26,7 +26,7 @@ from hclm_lerobot.tasks.base import Layout, Orientation, Pose, ScriptedExpert, S
 from hclm_lerobot.tasks.scenario import Scenario, tool_quat
 
 ROD_Z = arena_lib.TABLE_HEIGHT_M + arena_lib.ROD_RADIUS_M + 0.002
-GRASP_INSET_M = 0.07  # grasp point from the rod's end
+GRASP_INSET_M = 0.025  # EE this far inside the rod's nominal half-length: the end cap (r) stays 1.7 cm clear of the palm
 APPROACH_M = 0.12
 LIFT_M = 0.15
 GOAL_OFFSET = np.array([0.0, 1.2, 0.0])

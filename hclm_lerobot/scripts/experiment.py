@@ -1,0 +1,369 @@
+"""``hclm-experiment``: the paper's studies.
+
+* ``push``: lateral pushes on robot A's base while both robots stand holding fixed EE targets
+  (legged WBC), over a grid of magnitudes × durations: peak EE and base deviation from the
+  pre-push pose, falls (heatmap PNGs), and the 100 N / 0.2 s time series (PNG).
+* ``obstacle``: during Cooperative Carrying an obstacle appears in robot A's path; the MPC/QP
+  barriers make the base detour while the EEs keep tracking: minimum barrier value, EE tracking
+  error, success, trajectory PNG.
+* ``compliance``: uncoordinated reference drift injected while both grippers hold the object
+  (handover exchange, carrying), with and without cooperative admittance: internal force norm
+  over time (PNG) and peaks.
+* ``table1``: W vs BW policies trained from the same expert dataset, evaluated under nominal and
+  arbitrary orientations (the paper's Table I layout).
+
+Every command takes ``--output-dir``, ``--seed``, a size option for a quick run, prints progress on
+stderr and, with ``--json``, its figures as one JSON object on the last stdout line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from hclm_lerobot.scripts._cli import emit
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _write_json(path: Path, data: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data, indent=2, default=float))
+
+
+# ------------------------------------------------------------------------------------------ push
+PUSH_FORCES_N = (25.0, 50.0, 75.0, 100.0, 125.0, 150.0)
+PUSH_DURATIONS_S = (0.1, 0.2, 0.4)
+
+
+def push_trial(force_n: float, duration_s: float, seed: int, settle_s: float = 1.0, after_s: float = 2.5,
+               locomotion: str = "legged") -> dict:
+    """One push on robot A (body-lateral) while both robots hold their EE poses; deviations [m]."""
+    from hclm_lerobot.tasks.perturbations import LateralPush
+    from hclm_lerobot.tasks.session import Session, SessionConfig
+
+    session = Session(SessionConfig(task="carrying", locomotion=locomotion, render_cameras=False))
+    obs = session.reset(seed, perturbations=[LateralPush(0, force_n, duration_s, settle_s)] if force_n > 0 else [])
+    pos, quat = obs.ee_pos.copy(), obs.ee_quat.copy()
+    t, ee, base, fallen = [], [], [], False
+    try:
+        while session.time_s < settle_s + after_s:
+            session.step(pos, quat, np.zeros(2))
+            o = session.observe(render=False)
+            t.append(session.time_s)
+            ee.append(o.ee_pos[0].copy())
+            base.append(o.base_pos[0].copy())
+            fallen = fallen or session.scene.fallen(0)
+    except Exception as exc:  # simulation blow-up counts as a fall, recorded
+        fallen = True
+        print(f"push {force_n} N {duration_s} s: {exc}", file=sys.stderr)
+    finally:
+        session.close()
+    t, ee, base = np.array(t), np.array(ee), np.array(base)
+    ref = int(np.searchsorted(t, settle_s)) - 1
+    ee_dev = np.linalg.norm(ee - ee[ref], axis=1)
+    base_dev = np.linalg.norm(base[:, :2] - base[ref, :2], axis=1)
+    after = t >= settle_s
+    return {
+        "force_n": force_n, "duration_s": duration_s, "fallen": bool(fallen),
+        "ee_dev_max_m": float(ee_dev[after].max()), "base_dev_max_m": float(base_dev[after].max()),
+        "t": t.tolist(), "ee_dev_m": ee_dev.tolist(), "base_dev_m": base_dev.tolist(),
+    }
+
+
+def run_push(args) -> dict:
+    forces = PUSH_FORCES_N if not args.quick else (50.0, 100.0)
+    durations = PUSH_DURATIONS_S if not args.quick else (0.2,)
+    results = []
+    for f in tqdm(forces, desc="push", file=sys.stderr, disable=None):
+        for d in durations:
+            results.append(push_trial(f, d, args.seed, locomotion=args.locomotion))
+    baseline = push_trial(0.0, 0.2, args.seed, locomotion=args.locomotion)
+    plt = _plt()
+    out = args.output_dir
+    out.mkdir(parents=True, exist_ok=True)
+    grid = {k: np.full((len(durations), len(forces)), np.nan) for k in ("ee_dev_max_m", "base_dev_max_m", "fallen")}
+    for r in results:
+        i, j = durations.index(r["duration_s"]), forces.index(r["force_n"])
+        for k in grid:
+            grid[k][i, j] = float(r[k])
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.6))
+    for ax, (key, title) in zip(axes, (("ee_dev_max_m", "peak EE deviation [cm]"), ("base_dev_max_m", "peak base deviation [cm]"), ("fallen", "fell (1) / stood (0)"))):
+        data = grid[key] * (100 if key != "fallen" else 1)
+        im = ax.imshow(data, origin="lower", cmap="viridis", aspect="auto")
+        ax.set_xticks(range(len(forces)), [f"{f:.0f}" for f in forces])
+        ax.set_yticks(range(len(durations)), [f"{d:.1f}" for d in durations])
+        ax.set_xlabel("push force [N]")
+        ax.set_ylabel("duration [s]")
+        ax.set_title(title)
+        for (a, b), v in np.ndenumerate(data):
+            ax.text(b, a, f"{v:.1f}" if key != "fallen" else f"{v:.0f}", ha="center", va="center", color="w", fontsize=8)
+        fig.colorbar(im, ax=ax)
+    fig.tight_layout()
+    fig.savefig(out / "push_heatmap.png", dpi=110)
+    plt.close(fig)
+    ref = next((r for r in results if r["force_n"] == 100.0 and r["duration_s"] == 0.2), results[0])
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.plot(ref["t"], np.array(ref["ee_dev_m"]) * 100, label="EE deviation (pushed robot)")
+    ax.plot(ref["t"], np.array(ref["base_dev_m"]) * 100, label="base deviation (pushed robot)")
+    ax.plot(baseline["t"], np.array(baseline["ee_dev_m"]) * 100, "--", label="EE, no push")
+    ax.axvspan(1.0, 1.0 + ref["duration_s"], color="red", alpha=0.15, label=f"{ref['force_n']:.0f} N push")
+    ax.axhline(2.0, color="k", lw=0.8, ls=":", label="2 cm")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("deviation [cm]")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "push_timeseries.png", dpi=110)
+    plt.close(fig)
+    summary = {
+        "experiment": "push", "locomotion": args.locomotion, "seed": args.seed,
+        "grid": [{k: r[k] for k in ("force_n", "duration_s", "fallen", "ee_dev_max_m", "base_dev_max_m")} for r in results],
+        "no_push": {k: baseline[k] for k in ("ee_dev_max_m", "base_dev_max_m", "fallen")},
+        "at_100n_0p2s": {k: ref[k] for k in ("ee_dev_max_m", "base_dev_max_m", "fallen")},
+        "figures": [str(out / "push_heatmap.png"), str(out / "push_timeseries.png")],
+    }
+    _write_json(out / "push.json", summary)
+    return summary
+
+
+# -------------------------------------------------------------------------------------- obstacle
+OBSTACLE_BEHIND_M = 0.55  # post centre behind robot A's start line [m]
+OBSTACLE_RADIUS_M = 0.15
+def run_obstacle(args) -> dict:
+    from hclm_lerobot.tasks.perturbations import SuddenObstacle
+    from hclm_lerobot.tasks.session import Session, SessionConfig
+
+    session = Session(SessionConfig(task="carrying", locomotion=args.locomotion, render_cameras=False))
+    session.reset(args.seed)
+    layout = session.layout
+    # Robot A walks sideways (+y of the layout) while carrying: a post appears half way along its
+    # path, just behind it, intruding into its barrier so the base must detour towards the rod.
+    a_xy = np.array(layout.base_xy_yaw[0][:2])
+    side = layout.transform.direction(np.array([0.0, 1.0, 0.0]))[:2]
+    forward = layout.transform.direction(np.array([1.0, 0.0, 0.0]))[:2]
+    centre = a_xy + 0.6 * side - OBSTACLE_BEHIND_M * forward
+    t_appear = 9.0 if not args.quick else 8.0
+    session.reset(args.seed, perturbations=[SuddenObstacle(tuple(centre), OBSTACLE_RADIUS_M, t_appear)])
+    base_xy, ee_err, h_min = [], [], float("inf")
+    rho = session.controller.config.mpc.robot_radius_m + session.controller.config.mpc.margin_m
+    progress = tqdm(total=round(session.time_limit_s * 20), desc="obstacle", file=sys.stderr, disable=None)
+    while not session.outcome.done:
+        act = session.expert_action()
+        session.step(act.pos, act.quat, act.gripper)
+        o = session.observe(render=False)
+        base_xy.append(o.base_pos[:, :2].copy())
+        ee_err.append(np.linalg.norm(o.ee_pos - act.pos, axis=1))
+        if session.perturbation_state.get("obstacle_on"):
+            d = np.linalg.norm(o.base_pos[0, :2] - centre)
+            h_min = min(h_min, d * d - (OBSTACLE_RADIUS_M + rho) ** 2)
+        progress.update(1)
+    progress.close()
+    base_xy, ee_err = np.array(base_xy), np.array(ee_err)
+    min_dist = float(np.min(np.linalg.norm(base_xy[:, 0] - centre, axis=1)))
+    plt = _plt()
+    out = args.output_dir
+    out.mkdir(parents=True, exist_ok=True)
+    fig, ax = plt.subplots(figsize=(5, 5))
+    for i, name in enumerate(("robot A", "robot B")):
+        ax.plot(base_xy[:, i, 0], base_xy[:, i, 1], label=f"{name} base")
+    ax.add_patch(plt.Circle(centre, OBSTACLE_RADIUS_M, color="orange", label="obstacle"))
+    ax.add_patch(plt.Circle(centre, OBSTACLE_RADIUS_M + rho, color="orange", fill=False, ls="--", label="barrier h=0"))
+    ax.set_aspect("equal")
+    ax.legend(fontsize=8)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    fig.tight_layout()
+    fig.savefig(out / "obstacle_trajectory.png", dpi=110)
+    plt.close(fig)
+    summary = {
+        "experiment": "obstacle", "locomotion": args.locomotion, "seed": args.seed,
+        "success": bool(session.outcome.success), "failure": session.outcome.reason,
+        "min_barrier_value_m2": h_min, "min_base_obstacle_distance_m": min_dist,
+        "ee_tracking_error_m": {"median": np.median(ee_err, axis=0).tolist(), "max": ee_err.max(axis=0).tolist()},
+        "mpc_failures": session.controller.stats["mpc_failures"],
+        "figures": [str(out / "obstacle_trajectory.png")],
+    }
+    session.close()
+    _write_json(out / "obstacle.json", summary)
+    return summary
+
+
+# ------------------------------------------------------------------------------------ compliance
+COMPLIANCE_CASES = {
+    # task: (segment during which both hold the object, drift duration [s])
+    "carrying": ("carry", 4.0),
+    "handover_kitchen": ("B_close", 0.8),
+}
+
+
+def compliance_trial(task: str, admittance: bool, seed: int, rate_m_s: float, locomotion: str) -> dict:
+    from hclm_lerobot.tasks.perturbations import ReferenceDrift
+    from hclm_lerobot.tasks.session import Session, SessionConfig
+
+    segment, duration = COMPLIANCE_CASES[task]
+    session = Session(SessionConfig(task=task, locomotion=locomotion, render_cameras=False, admittance=admittance))
+    session.reset(seed)
+    t, f = [], []
+    drift_started = False
+    while not session.outcome.done:
+        if not drift_started and session.expert.segment.name == segment:
+            drift = ReferenceDrift(rate_m_s=rate_m_s, start_s=session.time_s, duration_s=duration)
+            drift.attach(session)
+            session.perturbations.append(drift)
+            drift_started = True
+        act = session.expert_action()
+        session.step(act.pos, act.quat, act.gripper)
+        t.append(session.time_s)
+        f.append(session.controller.internal_force_now())
+    out = {
+        "task": task, "admittance": admittance, "success": bool(session.outcome.success),
+        "failure": session.outcome.reason, "peak_internal_force_n": float(max(f)), "t": t, "f_int_n": f,
+    }
+    session.close()
+    return out
+
+
+def run_compliance(args) -> dict:
+    tasks = ("carrying", "handover_kitchen") if not args.quick else ("carrying",)
+    runs = []
+    for task in tqdm(tasks, desc="compliance", file=sys.stderr, disable=None):
+        for adm in (True, False):
+            runs.append(compliance_trial(task, adm, args.seed, args.drift_rate, args.locomotion))
+    plt = _plt()
+    out = args.output_dir
+    out.mkdir(parents=True, exist_ok=True)
+    fig, axes = plt.subplots(1, len(tasks), figsize=(6 * len(tasks), 3.6), squeeze=False)
+    for ax, task in zip(axes[0], tasks):
+        for r in runs:
+            if r["task"] == task:
+                ax.plot(r["t"], r["f_int_n"], label=("with" if r["admittance"] else "without") + " admittance")
+        ax.axhline(15, color="g", ls=":", lw=0.8)
+        ax.axhline(50, color="r", ls=":", lw=0.8)
+        ax.set_title(f"{task}: drift {args.drift_rate * 100:.0f} cm/s")
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel("‖f_int‖ [N]")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "compliance_internal_force.png", dpi=110)
+    plt.close(fig)
+    summary = {
+        "experiment": "compliance", "locomotion": args.locomotion, "seed": args.seed, "drift_rate_m_s": args.drift_rate,
+        "runs": [{k: r[k] for k in ("task", "admittance", "success", "failure", "peak_internal_force_n")} for r in runs],
+        "figures": [str(out / "compliance_internal_force.png")],
+    }
+    _write_json(out / "compliance.json", summary)
+    return summary
+
+
+# ---------------------------------------------------------------------------------------- table1
+def run_table1(args) -> dict:
+    from hclm_lerobot.scripts import eval as eval_cli
+    from hclm_lerobot.scripts import record as record_cli
+    from hclm_lerobot.scripts import train as train_cli
+
+    out = args.output_dir
+    tasks = args.tasks.split(",")
+    cells = []
+    for task in tasks:
+        root = out / "data" / task
+        rec = _run_cli(record_cli.main, [
+            "--task", task, "--episodes", str(args.demos), "--root", str(root), "--repo-id", f"local/hclm_{task}",
+            "--orientation", "nominal", "--seed", str(args.seed), "--locomotion", args.locomotion,
+            "--no-images", "--no-video", "--json",
+        ])
+        for frame in ("W", "BW"):
+            run_dir = out / "policies" / f"{task}_{frame}"
+            _run_cli(train_cli.main, [
+                "--frame", frame, f"--dataset.repo_id=local/hclm_{task}", f"--dataset.root={root}",
+                f"--output_dir={run_dir}", f"--steps={args.train_steps}", f"--batch_size={args.batch_size}",
+                "--policy.use_images=false", "--policy.device=cpu", "--num_workers=0",
+                f"--save_freq={args.train_steps}", "--log_freq=100", f"--seed={args.seed}",
+                f"--policy.scheduler_warmup_steps={min(100, args.train_steps // 10)}",
+            ], parse_json=False)
+            ckpt = run_dir / "checkpoints" / "last" / "pretrained_model"
+            for orientation in ("nominal", "arbitrary"):
+                res = _run_cli(eval_cli.main, [
+                    "--task", task, "--orientation", orientation, "--frame", frame, "--policy", str(ckpt),
+                    "--trials", str(args.trials), "--seed", str(args.seed + 1000), "--locomotion", args.locomotion, "--json",
+                ])
+                cells.append({"task": task, "frame": frame, "orientation": orientation, "successes": res["successes"],
+                              "trials": res["trials"], "failures": res.get("failures", {}), "demos": rec.get("episodes_recorded")})
+    lines = ["| task | W nominal | W arbitrary | BW nominal | BW arbitrary |", "|---|---|---|---|---|"]
+    for task in tasks:
+        row = {(c["frame"], c["orientation"]): f"{c['successes']}/{c['trials']}" for c in cells if c["task"] == task}
+        lines.append(f"| {task} | {row[('W','nominal')]} | {row[('W','arbitrary')]} | {row[('BW','nominal')]} | {row[('BW','arbitrary')]} |")
+    table = "\n".join(lines)
+    (out / "table1.md").parent.mkdir(parents=True, exist_ok=True)
+    (out / "table1.md").write_text(table + "\n")
+    print(table, file=sys.stderr)
+    summary = {"experiment": "table1", "cells": cells, "table_markdown": table, "locomotion": args.locomotion,
+               "demos": args.demos, "train_steps": args.train_steps, "trials": args.trials, "seed": args.seed}
+    _write_json(out / "table1.json", summary)
+    return summary
+
+
+def _run_cli(fn, argv: list[str], parse_json: bool = True) -> dict:
+    """Run another hclm CLI in-process, capturing its JSON line."""
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = fn(argv)
+    text = buf.getvalue()
+    if rc not in (0, None):
+        raise SystemExit(f"{fn.__module__} failed ({rc}): {text[-2000:]}")
+    if not parse_json:
+        return {}
+    last = [line for line in text.strip().splitlines() if line.startswith("{")][-1]
+    return json.loads(last)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="hclm-experiment", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="experiment", required=True)
+    for name in ("push", "obstacle", "compliance", "table1"):
+        s = sub.add_parser(name)
+        s.add_argument("--output-dir", type=Path, default=Path(f"outputs/experiments/{name}"))
+        s.add_argument("--seed", type=int, default=0)
+        s.add_argument("--quick", action="store_true", help="the smallest size (for tests)")
+        s.add_argument("--json", action="store_true")
+        s.add_argument("--locomotion", choices=("legged", "ideal"), default="legged" if name == "push" else "ideal")
+        if name == "compliance":
+            s.add_argument("--drift-rate", type=float, default=0.03, help="reference drift speed per arm [m/s]")
+        if name == "table1":
+            s.add_argument("--tasks", default="carrying", help="comma-separated scenarios")
+            s.add_argument("--demos", type=int, default=50)
+            s.add_argument("--train-steps", type=int, default=3000)
+            s.add_argument("--batch-size", type=int, default=64)
+            s.add_argument("--trials", type=int, default=20)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.experiment == "table1" and args.quick:
+        args.demos, args.train_steps, args.trials, args.batch_size = 2, 2, 1, 2
+    start = time.perf_counter()
+    runner = {"push": run_push, "obstacle": run_obstacle, "compliance": run_compliance, "table1": run_table1}[args.experiment]
+    summary = runner(args)
+    summary["wall_s"] = round(time.perf_counter() - start, 1)
+    emit(summary, args.json)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
