@@ -93,8 +93,8 @@ class WBCConfig:
     base_freedom: tuple[float, float, float] | None = (0.05, 0.05, 0.1)
     qp: VelocityQPConfig = field(default_factory=VelocityQPConfig)
     mpc: MPCConfig = field(default_factory=MPCConfig)
-    admittance: AdmittanceConfig = field(default_factory=lambda: AdmittanceConfig(deadband_n=2.0))
-    admittance_return_s: float = 2.0  # time constant of the yield offsets' return [s]
+    admittance: AdmittanceConfig = field(default_factory=lambda: AdmittanceConfig(damping_n_s_per_m=100.0, deadband_n=2.0))
+    admittance_return_s: float = 5.0  # time constant of the yield offsets' return [s]
     locomotion: LocomotionConfig = field(default_factory=LocomotionConfig)
 
     def __post_init__(self) -> None:
