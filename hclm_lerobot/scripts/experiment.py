@@ -279,11 +279,13 @@ def run_table1(args) -> dict:
     cells = []
     for task in tasks:
         root = out / "data" / task
-        rec = _run_cli(record_cli.main, [
+        rec = {"episodes_recorded": None}
+        if not (args.reuse_data and (root / "meta" / "info.json").is_file()):
+            rec = _run_cli(record_cli.main, [
             "--task", task, "--episodes", str(args.demos), "--root", str(root), "--repo-id", f"local/hclm_{task}",
             "--orientation", "nominal", "--seed", str(args.seed), "--locomotion", args.locomotion,
-            "--no-images", "--no-video", "--json",
-        ])
+                "--no-images", "--no-video", "--json",
+            ])
         for frame in ("W", "BW"):
             run_dir = out / "policies" / f"{task}_{frame}"
             _run_cli(train_cli.main, [
@@ -350,6 +352,7 @@ def build_parser() -> argparse.ArgumentParser:
             s.add_argument("--train-steps", type=int, default=3000)
             s.add_argument("--batch-size", type=int, default=64)
             s.add_argument("--trials", type=int, default=20)
+            s.add_argument("--reuse-data", action="store_true", help="keep an already recorded dataset under OUTPUT_DIR/data")
     return p
 
 

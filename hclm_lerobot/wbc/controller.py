@@ -81,6 +81,8 @@ class WBCConfig:
     q_nominal_rad: tuple[float, ...] = field(default_factory=lambda: tuple(arx.Q_NOMINAL.tolist()))
     arm_leash_rad: float = 0.15
     compensate_base_motion: bool = True  # feed the measured base twist forward through J_q⁺
+    base_motion_gain: float = 1.0  # fraction of the measured-minus-commanded base twist compensated
+    base_motion_cutoff_hz: float | None = None  # low-pass on the measured base twist (None: raw)
     # With False the EE task acts on the arm only and the base follows the MPC reference alone.
     ee_task_moves_base: bool = True
     qp_dcbf_gamma_per_tick: float = 0.05
@@ -192,6 +194,8 @@ class WholeBodyController:
         self._nu_cmd = [np.zeros(12) for _ in range(N_ROBOTS)]
         self._tick = 0
         self._base_filters = [OnlineLowPass(self.config.base_cmd_cutoff_hz, self.config.tick_dt_s) for _ in range(N_ROBOTS)]
+        cut = self.config.base_motion_cutoff_hz
+        self._twist_filters = [OnlineLowPass(cut, self.config.tick_dt_s) if cut else None for _ in range(N_ROBOTS)]
         self.shared_object = None
         self.stats = {"qp_failures": 0, "mpc_failures": 0, "ticks": 0}
         self._last_info: TickInfo | None = None
@@ -409,10 +413,13 @@ class WholeBodyController:
             if cfg.compensate_base_motion:
                 v_meas, w_body = scene.base_twist(i)
                 w_meas = quat_to_matrix(quat_b) @ w_body
-                d_base = np.concatenate([v_meas, w_meas]) - nu[:6]
+                measured = np.concatenate([v_meas, w_meas])
+                if self._twist_filters[i] is not None:
+                    measured = self._twist_filters[i].update(measured)
+                d_base = cfg.base_motion_gain * (measured - nu[:6])
                 jq = jac[:, 6:]
-                damped = jq.T @ np.linalg.inv(jq @ jq.T + 1e-3 * np.eye(6))
-                qd -= damped @ (jac[:, :6] @ d_base)
+                # Damped least squares J_q⁺ v = J_qᵀ (J_q J_qᵀ + μ I)⁻¹ v, as one solve.
+                qd -= jq.T @ np.linalg.solve(jq @ jq.T + 1e-3 * np.eye(6), jac[:, :6] @ d_base)
             limit = cfg.qp.limits.velocity_limit[6:]
             qd = np.clip(qd, -limit, limit)
             self._q_cmd[i] = self._q_cmd[i] + qd * cfg.tick_dt_s
