@@ -136,3 +136,56 @@ def test_arm_targets_validated(scene):
         scene.set_arm_targets(0, np.full(arx.N_ARM, np.nan))
     with pytest.raises(ConfigError):
         scene.set_arm_targets(0, np.zeros(3))
+
+
+def _swing_arm(scene, k):
+    t = k * scene.config.control_dt_s
+    scene.set_arm_targets(0, arx.Q_NOMINAL + np.array([0.5 * np.sin(t), 0.3 * np.sin(0.7 * t), 0.3 * np.sin(0.7 * t), 0.4 * np.sin(t), 0.4 * np.sin(t), 0.6 * np.sin(t)]))
+
+
+@pytest.mark.parametrize("twist, axis, target", [((0.3, 0.0, 0.0), 0, 0.3), ((0.0, 0.0, 0.6), 2, 0.6)])
+def test_legged_tracking_with_the_arm_moving(scene, twist, axis, target):
+    """Legged locomotion with robot A's arm swinging: median error of 0.5 s averages < 0.1 over 5 s.
+
+    (The instantaneous yaw rate swings with every step; DESIGN.md measures 0.5 s averages.)
+    """
+    scene.reset(SEPARATED)
+    scene.clear_substep_callbacks()
+    locos = [make_locomotion(scene, i) for i in (0, 1)]
+    _settle(scene, locos)
+    for loco in locos:
+        loco.set_twist(np.array(twist))
+    measured = []
+    for k in range(600):
+        _swing_arm(scene, k)
+        scene.step()
+        assert not scene.fallen(0)
+        if k >= 100:
+            measured.append(locos[0].measured_twist()[axis])
+    averages = np.array(measured).reshape(-1, 50).mean(axis=1)  # 0.5 s windows
+    errors = np.abs(averages - target)
+    assert np.median(errors) < 0.1, errors
+
+
+def test_torchscript_policy_file_is_accepted(scene, tmp_path):
+    """The runner takes any legged-gym-layout policy file: a TorchScript 45 -> 12 net drives the legs."""
+    import torch
+
+    from hclm_lerobot.sim.assets import go2_policy_path
+    from hclm_lerobot.wbc.locomotion.go2_policy import PolicyNetwork
+
+    net = torch.jit.script(torch.nn.Sequential(torch.nn.Linear(45, 12), torch.nn.Tanh()))
+    path = tmp_path / "policy.pt"
+    net.save(str(path))
+    scene.reset(SEPARATED)
+    scene.clear_substep_callbacks()
+    loco = make_locomotion(scene, 0, LocomotionConfig(policy_path=path))
+    scene.step(50)
+    assert loco.network.path == path
+    obs = np.linspace(-1, 1, 45)
+    expected = net(torch.tensor(obs, dtype=torch.float32)[None]).detach().numpy()[0]
+    assert np.allclose(loco.network(obs), expected, atol=1e-6)
+    onnx = PolicyNetwork(go2_policy_path())  # the bundled ONNX file given explicitly by path
+    assert onnx(np.zeros(45)).shape == (12,)
+    with pytest.raises(ConfigError):
+        LocomotionConfig(policy_path=tmp_path / "missing.onnx")

@@ -140,7 +140,7 @@ def run_push(args) -> dict:
 
 
 # -------------------------------------------------------------------------------------- obstacle
-OBSTACLE_BEHIND_M = 0.55  # post centre behind robot A's start line [m]
+OBSTACLE_BEHIND_M = 0.45  # post centre behind robot A's start line [m]
 OBSTACLE_RADIUS_M = 0.15
 def run_obstacle(args) -> dict:
     from hclm_lerobot.tasks.perturbations import SuddenObstacle

@@ -62,6 +62,14 @@ class LocomotionConfig:
             raise ConfigError("policy_dt_s and kp must be > 0, kd >= 0")
 
 
+def clip_twist(twist) -> np.ndarray:
+    """Validate a commanded (vx, vy, ωz) and clip it to the policy's envelope :data:`MAX_TWIST`."""
+    twist = np.asarray(twist, dtype=float)
+    if twist.shape != (3,) or not np.all(np.isfinite(twist)):
+        raise ConfigError(f"twist must be 3 finite numbers (vx, vy, wz), got {twist!r}")
+    return np.clip(twist, -MAX_TWIST, MAX_TWIST)
+
+
 class Locomotion(Protocol):
     def reset(self) -> None: ...
 

@@ -19,7 +19,7 @@ import numpy as np
 from hclm_lerobot.errors import ConfigError
 from hclm_lerobot.sim.assets import go2_policy_path
 from hclm_lerobot.sim.scene import LEG_DEFAULT_POSE, DualRobotScene
-from hclm_lerobot.wbc.locomotion.base import MAX_TWIST, LocomotionConfig
+from hclm_lerobot.wbc.locomotion.base import LocomotionConfig, clip_twist
 
 POLICY_LEGS = ("FR", "FL", "RR", "RL")
 POLICY_JOINT_NAMES = tuple(f"{leg}_{part}_joint" for leg in POLICY_LEGS for part in ("hip", "thigh", "calf"))
@@ -125,10 +125,7 @@ class LeggedPolicyLocomotion:
         return self._twist_cmd.copy()
 
     def set_twist(self, twist: np.ndarray) -> None:
-        twist = np.asarray(twist, dtype=float)
-        if twist.shape != (3,) or not np.all(np.isfinite(twist)):
-            raise ConfigError(f"twist must be 3 finite numbers (vx, vy, wz), got {twist!r}")
-        self._twist_cmd = np.clip(twist, -MAX_TWIST, MAX_TWIST)
+        self._twist_cmd = clip_twist(twist)
 
     def measured_twist(self) -> np.ndarray:
         d, h = self.scene.data, self.handles

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from hclm_lerobot.sim.scene import DualRobotScene
-from hclm_lerobot.wbc.locomotion.base import MAX_TWIST, LocomotionConfig
+from hclm_lerobot.wbc.locomotion.base import LocomotionConfig, clip_twist
 from hclm_lerobot.wbc.locomotion.go2_policy import DEFAULT_POSE
 
 FOOT_CLEARANCE_M = 0.005
@@ -48,12 +48,7 @@ class IdealLocomotion:
         return self._twist_cmd.copy()
 
     def set_twist(self, twist: np.ndarray) -> None:
-        twist = np.asarray(twist, dtype=float)
-        if twist.shape != (3,) or not np.all(np.isfinite(twist)):
-            from hclm_lerobot.errors import ConfigError
-
-            raise ConfigError(f"twist must be 3 finite numbers (vx, vy, wz), got {twist!r}")
-        self._twist_cmd = np.clip(twist, -MAX_TWIST, MAX_TWIST)
+        self._twist_cmd = clip_twist(twist)
 
     def substep(self) -> None:
         h, dt = self.handles, self._dt
