@@ -1,0 +1,51 @@
+"""Each hclm-experiment study runs end to end at its smallest size and writes its figures."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+
+def _run(args, tmp_path, timeout=900):
+    out = subprocess.run(
+        [sys.executable, "-m", "hclm_lerobot.scripts.experiment", *args, "--quick", "--json", "--output-dir", str(tmp_path)],
+        capture_output=True, text=True, timeout=timeout,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_push_quick(tmp_path):
+    """The push grid reports peak EE/base deviations and falls, and draws both figures."""
+    res = _run(["push"], tmp_path)
+    assert {r["force_n"] for r in res["grid"]} == {50.0, 100.0}
+    for r in res["grid"]:
+        assert r["ee_dev_max_m"] >= 0 and r["base_dev_max_m"] >= 0 and isinstance(r["fallen"], bool)
+    assert (tmp_path / "push_heatmap.png").stat().st_size > 1000
+    assert (tmp_path / "push_timeseries.png").stat().st_size > 1000
+
+
+def test_obstacle_quick(tmp_path):
+    """A sudden post next to robot A's path: the barrier value is reported and the trajectory drawn."""
+    res = _run(["obstacle"], tmp_path)
+    assert "min_barrier_value_m2" in res and res["min_base_obstacle_distance_m"] > 0
+    assert (tmp_path / "obstacle_trajectory.png").is_file()
+
+
+def test_compliance_quick(tmp_path):
+    """Drift while carrying: internal force is measured with and without admittance."""
+    res = _run(["compliance"], tmp_path)
+    runs = {r["admittance"]: r for r in res["runs"]}
+    assert set(runs) == {True, False}
+    assert runs[False]["peak_internal_force_n"] > runs[True]["peak_internal_force_n"]
+    assert (tmp_path / "compliance_internal_force.png").is_file()
+
+
+@pytest.mark.timeout(1500)
+def test_table1_quick(tmp_path):
+    """Record, train W and BW, evaluate both orientations: the Table I layout is produced."""
+    res = _run(["table1", "--tasks", "carrying"], tmp_path, timeout=1400)
+    assert {(c["frame"], c["orientation"]) for c in res["cells"]} == {
+        ("W", "nominal"), ("W", "arbitrary"), ("BW", "nominal"), ("BW", "arbitrary")}
+    assert "| carrying |" in res["table_markdown"] and (tmp_path / "table1.md").is_file()
