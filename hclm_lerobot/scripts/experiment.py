@@ -294,6 +294,7 @@ def run_table1(args) -> dict:
                 "--policy.use_images=false", "--policy.device=cpu", "--num_workers=0",
                 f"--save_freq={args.train_steps}", "--log_freq=100", f"--seed={args.seed}",
                 f"--policy.scheduler_warmup_steps={min(100, args.train_steps // 10)}",
+                f"--policy.prediction_type={args.prediction_type}",
             ], parse_json=False)
             ckpt = run_dir / "checkpoints" / "last" / "pretrained_model"
             for orientation in ("nominal", "arbitrary"):
@@ -353,6 +354,8 @@ def build_parser() -> argparse.ArgumentParser:
             s.add_argument("--batch-size", type=int, default=64)
             s.add_argument("--trials", type=int, default=20)
             s.add_argument("--reuse-data", action="store_true", help="keep an already recorded dataset under OUTPUT_DIR/data")
+            s.add_argument("--prediction-type", choices=("epsilon", "sample"), default="sample",
+                           help="diffusion target; 'sample' learns much faster from few CPU steps")
     return p
 
 
