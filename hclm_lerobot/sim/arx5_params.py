@@ -11,7 +11,11 @@ Deviations, each deliberate:
   below (``velocity_limit_rad_s``, ``effort_limit_nm``);
 * link 6's 0.581 kg (wrist + gripper) is split into a wrist link and a gripper body so a
   force-torque sensor can sit between them;
-* geometry is primitive capsules/boxes (the URDF's meshes are not shipped).
+* geometry is primitive capsules/boxes (the URDF's meshes are not shipped);
+* the position-servo gains (``kp_nm_per_rad``, ``kv_nms_per_rad``) are this project's choice:
+  stiff enough that the joint servos' bandwidth (≈ 15–25 Hz) is well above the Go2 gait's trunk
+  sway (≈ 2.5 Hz), measured: standing on the legs, the EE error holding a fixed target fell from
+  15 mm (median) at a quarter of these gains to 1 mm; torques stay capped at the effort limits.
 
 Both the MuJoCo MJCF (``sim/robot.py``) and the URDF that PlaCo loads (``sim/urdf.py``) are
 generated from this table, so the controller's kinematics and the simulator's cannot
@@ -61,12 +65,12 @@ BASE_INERTIAL = LinkInertial(
 ARM_JOINTS: tuple[ArmJoint, ...] = (
     ArmJoint(
         "joint1", "link1", (0.0, 0.0, 0.0603), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0),
-        -math.pi, math.pi, 3.0, 30.0, 120.0, 4.0,
+        -math.pi, math.pi, 3.0, 30.0, 480.0, 8.0,
         LinkInertial(0.064, (0.00571213, 0.0002547, 0.01750661), (8e-5, 3e-5, 7e-5, 0.0, 1e-5, 0.0)),
     ),
     ArmJoint(
         "joint2", "link2", (0.02, 0.0, 0.0402), (0.0, 0.0, 0.0), (0.0, 1.0, 0.0),
-        0.0, 3.14, 3.0, 30.0, 200.0, 6.0,
+        0.0, 3.14, 3.0, 30.0, 800.0, 12.0,
         LinkInertial(
             1.165, (-0.13225701, 0.00072373, 4.274e-5),
             (5.7063e-4, 0.03669927, 0.03683489, 1.1251e-4, 1.979e-5, 1.203e-8),
@@ -74,7 +78,7 @@ ARM_JOINTS: tuple[ArmJoint, ...] = (
     ),
     ArmJoint(
         "joint3", "link3", (-0.264, 0.0, 0.0), (-math.pi, 0.0, 0.0), (0.0, 1.0, 0.0),
-        0.0, 3.14, 3.0, 30.0, 150.0, 4.0,
+        0.0, 3.14, 3.0, 30.0, 600.0, 8.0,
         LinkInertial(
             0.546, (0.19096098, 0.00069065, -0.05342172),
             (1.78249e-3, 0.02486615, 0.02329476, -3.986e-5, 5.71e-3, 1.346e-5),
@@ -82,7 +86,7 @@ ARM_JOINTS: tuple[ArmJoint, ...] = (
     ),
     ArmJoint(
         "joint4", "link4", (0.245, 0.0, -0.056), (0.0, 0.0, 0.0), (0.0, 1.0, 0.0),
-        -math.pi / 2, math.pi / 2, 4.0, 10.0, 40.0, 1.0,
+        -math.pi / 2, math.pi / 2, 4.0, 10.0, 160.0, 2.0,
         LinkInertial(
             0.080971, (0.03092317, 0.0066107, -0.03138504),
             (1.7832e-4, 2.1182e-4, 1.1328e-4, 1.697e-5, 7.76e-5, -1.779e-5),
@@ -90,7 +94,7 @@ ARM_JOINTS: tuple[ArmJoint, ...] = (
     ),
     ArmJoint(
         "joint5", "link5", (0.06575, -0.001, -0.0825), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0),
-        -1.67, 1.67, 4.0, 10.0, 40.0, 1.0,
+        -1.67, 1.67, 4.0, 10.0, 160.0, 2.0,
         LinkInertial(
             0.655, (0.0040681, 8.85e-6, 0.05120675),
             (2.54972e-3, 2.55018e-3, 2.6961e-4, 2.6e-7, -2.1534e-4, -5.98e-7),
@@ -98,7 +102,7 @@ ARM_JOINTS: tuple[ArmJoint, ...] = (
     ),
     ArmJoint(
         "joint6", "link6", (0.02845, 0.0, 0.0825), (-math.pi, 0.0, 0.0), (1.0, 0.0, 0.0),
-        -1.57, 1.57, 4.0, 10.0, 30.0, 0.8,
+        -1.57, 1.57, 4.0, 10.0, 120.0, 1.6,
         # Wrist part of the vendor's link6 (0.581 kg in all); the rest is GRIPPER_INERTIAL.
         LinkInertial(0.20, (0.02, 0.0, 0.0), (1.0e-4, 1.0e-4, 1.5e-4, 0.0, 0.0, 0.0)),
     ),
