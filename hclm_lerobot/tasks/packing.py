@@ -33,7 +33,7 @@ BOTTLE_GRASP_DZ = 0.055  # B holds the bottle's upper part
 APPROACH_M = 0.12
 TABLE_INSET_M = 0.2
 HOLD_POINT = np.array([0.5, 1.0, 0.62])
-RIM_CLEARANCE_M = 0.03
+RIM_CLEARANCE_M = 0.06  # bottle bottom above the rim while moving over the container
 
 
 class CooperativePacking(Scenario):
@@ -100,7 +100,8 @@ class CooperativePacking(Scenario):
 
             return f
 
-        drop_depth = -(2 * arena_lib.CONTAINER_HALF_HEIGHT_M - 0.03)  # lower the bottle into the box
+        # Lower the bottle until its bottom is 8 cm below the rim (5 cm above the container floor).
+        drop_depth = -(RIM_CLEARANCE_M + 0.08)
         open_, closed = 0.0, 1.0
         segs = [
             Segment("A_pregrasp", 3.0, lambda c: (a_pick(APPROACH_M)(c), b_pick(APPROACH_M, 0.05)(c)), (open_, open_), settle_tol_m=0.015),
