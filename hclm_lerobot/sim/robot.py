@@ -21,6 +21,7 @@ import numpy as np
 from dm_control import composer, mjcf
 
 from hclm_lerobot.errors import ConfigError
+from hclm_lerobot.geometry import rpy_to_quat
 from hclm_lerobot.sim import arx5_params as arx
 from hclm_lerobot.sim.assets import go2_mjcf_path
 
@@ -81,26 +82,9 @@ class RobotModelConfig:
             raise ConfigError("link radius must be > 0, armature and damping >= 0")
 
 
-def _fmt(v) -> str:
-    return " ".join(f"{float(x):.10g}" for x in np.ravel(v))
-
-
 def _full_inertia(inertial: arx.LinkInertial) -> list[float]:
     ixx, iyy, izz, ixy, ixz, iyz = inertial.inertia_kgm2
     return [ixx, iyy, izz, ixy, ixz, iyz]
-
-
-def _rpy_quat(rpy: tuple[float, float, float]) -> np.ndarray:
-    r = arx.rpy_to_matrix(rpy)
-    # Shepperd: a rotation matrix to (w, x, y, z).
-    w = math.sqrt(max(0.0, 1.0 + r[0, 0] + r[1, 1] + r[2, 2])) / 2.0
-    if w > 1e-6:
-        return np.array([w, (r[2, 1] - r[1, 2]) / (4 * w), (r[0, 2] - r[2, 0]) / (4 * w), (r[1, 0] - r[0, 1]) / (4 * w)])
-    x = math.sqrt(max(0.0, 1.0 + r[0, 0] - r[1, 1] - r[2, 2])) / 2.0
-    if x > 1e-6:
-        return np.array([(r[2, 1] - r[1, 2]) / (4 * x), x, (r[0, 1] + r[1, 0]) / (4 * x), (r[0, 2] + r[2, 0]) / (4 * x)])
-    y = math.sqrt(max(0.0, 1.0 - r[0, 0] + r[1, 1] - r[2, 2])) / 2.0
-    return np.array([(r[0, 2] - r[2, 0]) / (4 * y), (r[0, 1] + r[1, 0]) / (4 * y), y, (r[1, 2] + r[2, 1]) / (4 * y)])
 
 
 def _apply_go2_fit(root: mjcf.RootElement) -> None:
@@ -165,7 +149,7 @@ class Go2ArxRobot(composer.Entity):
         joints = arx.ARM_JOINTS
         for i, joint in enumerate(joints):
             body = parent.add(
-                "body", name=joint.child, pos=joint.origin_xyz_m, quat=_rpy_quat(joint.origin_rpy_rad), gravcomp=1
+                "body", name=joint.child, pos=joint.origin_xyz_m, quat=rpy_to_quat(np.array(joint.origin_rpy_rad)), gravcomp=1
             )
             body.add(
                 "inertial", pos=joint.inertial.com_m, mass=joint.inertial.mass_kg,

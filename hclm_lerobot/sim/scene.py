@@ -365,12 +365,6 @@ class DualRobotScene:
         self.data.xfrc_applied[self.robots[i].trunk_body, :3] = force_world_n
 
     # -- contacts --------------------------------------------------------------------------------
-    def robot_of_body(self, body: int) -> int | None:
-        for i, h in enumerate(self.robots):
-            if body in h.body_ids:
-                return i
-        return None
-
     def grasping(self, i: int, prop: str) -> bool:
         """Whether both fingers of robot ``i`` touch ``prop``."""
         m, d = self.model, self.data

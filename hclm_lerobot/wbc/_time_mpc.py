@@ -23,6 +23,7 @@ import time
 
 import numpy as np
 
+from hclm_lerobot.geometry import quat_from_yaw
 from hclm_lerobot.sim.arx5_params import Q_NOMINAL
 from hclm_lerobot.wbc.casadi_model import ee_jacobian_function, ee_pose_function
 from hclm_lerobot.wbc.mpc import BoxObstacle, CircleObstacle, KinematicMPC, MPCConfig
@@ -47,18 +48,13 @@ def _stats_ms(samples_s: list[float]) -> dict[str, float]:
     return {"median": float(np.median(ms)), "p99": float(np.percentile(ms, 99))}
 
 
-def _yaw_quat(yaw: float) -> np.ndarray:
-    """EE orientation: tool axis (x) horizontal along ``yaw``, as quaternion (w, x, y, z)."""
-    return np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
-
-
 def _references(t_s: float, cfg: MPCConfig) -> tuple[np.ndarray, np.ndarray]:
     """EE reference trajectories (N+1, 7) of robots A and B at time ``t_s``."""
     ts = t_s + cfg.dt_s * np.arange(cfg.horizon + 1)
     point = np.stack([1.5 + 0.8 * np.sin(0.2 * ts), 0.8 * np.sin(0.3 * ts), np.full_like(ts, _EE_HEIGHT_M)], -1)
     offset = np.array([0.05, 0.0, 0.0])
-    ref_a = np.concatenate([point - offset, np.tile(_yaw_quat(0.0), (len(ts), 1))], axis=1)
-    ref_b = np.concatenate([point + offset, np.tile(_yaw_quat(math.pi), (len(ts), 1))], axis=1)
+    ref_a = np.concatenate([point - offset, np.tile(quat_from_yaw(0.0), (len(ts), 1))], axis=1)
+    ref_b = np.concatenate([point + offset, np.tile(quat_from_yaw(math.pi), (len(ts), 1))], axis=1)
     return ref_a, ref_b
 
 

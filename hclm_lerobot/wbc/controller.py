@@ -303,7 +303,6 @@ class WholeBodyController:
                 qp_failed[i] = True
                 self.stats["qp_failures"] += 1
                 nu = np.zeros(12)
-                nu[6:] = 0.0
             self._nu_cmd[i] = nu
             self._execute(i, nu, jac, base[i], q_arm[i], target.gripper[i], hold=qp_failed[i])
         reactive_ms = (time.perf_counter() - t0) * 1e3

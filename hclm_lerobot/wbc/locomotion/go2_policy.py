@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from hclm_lerobot.errors import ConfigError
+from hclm_lerobot.geometry import quat_normalize, quat_to_matrix
 from hclm_lerobot.sim.assets import go2_policy_path
 from hclm_lerobot.sim.scene import LEG_DEFAULT_POSE, DualRobotScene
 from hclm_lerobot.wbc.locomotion.base import LocomotionConfig, clip_twist
@@ -72,14 +73,7 @@ def projected_gravity(quat_wxyz: np.ndarray) -> np.ndarray:
 
 def heading_frame_velocity(quat_wxyz: np.ndarray, v_world: np.ndarray, omega_body: np.ndarray) -> np.ndarray:
     """(vx, vy) in the heading frame and the world yaw rate, as a velocity command means them."""
-    w, x, y, z = quat_wxyz
-    r = np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    r = quat_to_matrix(quat_normalize(quat_wxyz))
     heading = np.arctan2(r[1, 0], r[0, 0])
     c, s = np.cos(heading), np.sin(heading)
     return np.array([c * v_world[0] + s * v_world[1], -s * v_world[0] + c * v_world[1], (r @ omega_body)[2]])
