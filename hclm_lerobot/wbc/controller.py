@@ -83,6 +83,11 @@ class WBCConfig:
     compensate_base_motion: bool = True  # feed the measured base twist forward through J_q⁺
     base_motion_gain: float = 1.0  # fraction of the measured-minus-commanded base twist compensated
     base_motion_cutoff_hz: float | None = None  # low-pass on the measured base twist (None: raw)
+    # Between ticks, at the physics rate, the arm's servo targets also absorb the base's deviation
+    # from its constant-twist prediction over the tick: q* = q_cmd − J_q⁺ J_b δ (see _inner_loop).
+    arm_inner_loop: bool = False
+    # Lead the position servos by their damping lag: target = q_cmd + (k_v / k_p) q̇_cmd.
+    servo_velocity_lead: bool = True
     # With False the EE task acts on the arm only and the base follows the MPC reference alone.
     ee_task_moves_base: bool = True
     qp_dcbf_gamma_per_tick: float = 0.05
@@ -170,6 +175,9 @@ class WholeBodyController:
         self.admittance = CooperativeAdmittance(cfg.admittance)
         scene.clear_substep_callbacks()
         self.locomotion = [make_locomotion(scene, i, cfg.locomotion) for i in range(N_ROBOTS)]
+        if cfg.arm_inner_loop:
+            scene.add_substep_callback(self._inner_loop)
+        self._servo_lag_s = np.array([j.kv_nms_per_rad / j.kp_nm_per_rad for j in arx.ARM_JOINTS])
         self._q_nom = np.asarray(cfg.q_nominal_rad)
         self.obstacles: list[Obstacle] = []
         self.shared_object: str | None = None
@@ -189,6 +197,9 @@ class WholeBodyController:
         self._to = self._from
         self._ticks_since_waypoint = self.config.ticks_per_waypoint
         self._q_cmd = [self.scene.arm_q(i) for i in range(N_ROBOTS)]
+        self._q_lead = [np.zeros(arx.N_ARM) for _ in range(N_ROBOTS)]
+        self._inner: list[tuple | None] = [None] * N_ROBOTS
+        self._substep = 0
         self._adm_offset = np.zeros((N_ROBOTS, 6))
         self._base_ref = [np.zeros(3) for _ in range(N_ROBOTS)]  # (vx, vy, ψ̇) world
         self._nu_cmd = [np.zeros(12) for _ in range(N_ROBOTS)]
@@ -307,6 +318,7 @@ class WholeBodyController:
             self._execute(i, nu, jac, base[i], q_arm[i], target.gripper[i], hold=qp_failed[i])
         reactive_ms = (time.perf_counter() - t0) * 1e3
 
+        self._substep = 0
         scene.step()
         self._ticks_since_waypoint += 1
         self._tick += 1
@@ -408,6 +420,8 @@ class WholeBodyController:
         qd = nu[6:].copy()
         if hold:
             self.locomotion[i].set_twist(np.zeros(3))
+            self._inner[i] = None
+            self._q_lead[i] = np.zeros(arx.N_ARM)
         else:
             if cfg.compensate_base_motion:
                 v_meas, w_body = scene.base_twist(i)
@@ -423,11 +437,40 @@ class WholeBodyController:
             qd = np.clip(qd, -limit, limit)
             self._q_cmd[i] = self._q_cmd[i] + qd * cfg.tick_dt_s
             self._q_cmd[i] = np.clip(self._q_cmd[i], q_arm - cfg.arm_leash_rad, q_arm + cfg.arm_leash_rad)
+            if cfg.servo_velocity_lead:
+                self._q_lead[i] = self._servo_lag_s * qd
+            if cfg.arm_inner_loop:
+                v_meas, w_body = scene.base_twist(i)
+                jq = jac[:, 6:]
+                # M = J_q⁺ J_b maps a base displacement [δp; δθ] (world) to the arm correction −M δ.
+                m_corr = jq.T @ np.linalg.solve(jq @ jq.T + 1e-3 * np.eye(6), jac[:, :6])
+                self._inner[i] = (pos_b.copy(), quat_b.copy(), v_meas, quat_to_matrix(quat_b) @ w_body, m_corr)
             yaw = float(quat_to_rpy(quat_b)[2])
             c, s = np.cos(yaw), np.sin(yaw)
             vx, vy = nu[0], nu[1]
             twist = np.array([c * vx + s * vy, -s * vx + c * vy, nu[5]])
             twist = np.where(np.abs(twist) < np.asarray(cfg.base_cmd_deadband), 0.0, twist)
             self.locomotion[i].set_twist(twist)
-        scene.set_arm_targets(i, self._q_cmd[i])
+        scene.set_arm_targets(i, self._q_cmd[i] + self._q_lead[i])
         scene.set_gripper(i, gripper)
+
+    def _inner_loop(self) -> None:
+        """Physics-rate base-motion compensation of the arm between two ticks.
+
+        With the tick's base pose ``(p₀, R₀)`` and measured twist ``(v, ω)``, the base is predicted
+        at ``p̂ = p₀ + v τ``, ``R̂ = exp(ω τ) R₀`` after ``τ``; its deviation ``δ = [p − p̂;
+        log(R R̂ᵀ)]`` moves the EE by ``J_b δ``, which the arm cancels to first order:
+        ``q* = q_cmd − J_q⁺ J_b δ``.
+        """
+        scene = self.scene
+        tau = self._substep * scene.config.physics_dt_s
+        self._substep += 1
+        for i in range(N_ROBOTS):
+            state = self._inner[i]
+            if state is None or tau <= 0.0:
+                continue
+            p0, q0, v, w, m_corr = state
+            pos, quat = scene.base_pose(i)
+            d_rot = quat_error_rotvec(quat, q0) - w * tau  # log(R R₀ᵀ) − ω τ, first order in τ
+            delta = np.concatenate([pos - p0 - v * tau, d_rot])
+            scene.set_arm_targets(i, self._q_cmd[i] + self._q_lead[i] - m_corr @ delta)
