@@ -24,6 +24,19 @@ def test_push_quick(tmp_path):
         assert r["ee_dev_max_m"] >= 0 and r["base_dev_max_m"] >= 0 and isinstance(r["fallen"], bool)
     assert (tmp_path / "push_heatmap.png").stat().st_size > 1000
     assert (tmp_path / "push_timeseries.png").stat().st_size > 1000
+    # ... and during a task: success-rate drop against the same seeds unperturbed
+    task = res["task"]
+    assert task["task"] == "carrying" and len(task["seeds"]) == 1
+    (cell,) = task["cells"]
+    assert (cell["force_n"], cell["duration_s"], cell["trials"]) == (100.0, 0.2, 1)
+    assert cell["drop"] == pytest.approx(task["unperturbed_success_rate"] - cell["success_rate"])
+    series = task["series_100n_0p2s"]
+    t = series["t"]
+    before = [d for ti, d in zip(t, series["base_dev_m"]) if ti < task["push_at_s"]]
+    after = [d for ti, d in zip(t, series["base_dev_m"]) if ti > task["push_at_s"] + 0.2]
+    assert max(before) < 1e-9 < max(after)  # same seed, deterministic until the push
+    assert (tmp_path / "push_task_heatmap.png").stat().st_size > 1000
+    assert (tmp_path / "push_task_timeseries.png").stat().st_size > 1000
 
 
 def test_obstacle_quick(tmp_path):

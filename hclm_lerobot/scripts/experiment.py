@@ -2,7 +2,10 @@
 
 * ``push``: lateral pushes on robot A's base while both robots stand holding fixed EE targets
   (legged WBC), over a grid of magnitudes × durations: peak EE and base deviation from the
-  pre-push pose, falls (heatmap PNGs), and the 100 N / 0.2 s time series (PNG).
+  pre-push pose, falls (heatmap PNGs), and the 100 N / 0.2 s time series (PNG); then the same
+  grid during a task (``--task``, expert, ``--task-trials`` seeds per cell): success-rate drop
+  against the unperturbed rate (heatmap PNG) and, at 100 N / 0.2 s, robot A's base and EE
+  deviation from the unperturbed run of the same seed (PNG).
 * ``obstacle``: during Cooperative Carrying an obstacle appears in robot A's path; the MPC/QP
   barriers make the base detour while the EEs keep tracking: minimum barrier value, EE tracking
   error, success, trajectory PNG.
@@ -84,6 +87,109 @@ def push_trial(force_n: float, duration_s: float, seed: int, settle_s: float = 1
     }
 
 
+def task_push_episode(session, force_n: float, duration_s: float, seed: int, start_s: float) -> dict:
+    """One expert episode of ``session``'s task with a lateral push on robot A at ``start_s``.
+
+    Returns success, failure reason and robot A's base/EE positions per policy step (world) [m].
+    """
+    from hclm_lerobot.errors import SimulationError
+    from hclm_lerobot.tasks.perturbations import LateralPush
+
+    session.reset(seed, perturbations=[LateralPush(0, force_n, duration_s, start_s)] if force_n > 0 else [])
+    t, ee, base = [], [], []
+    while not session.outcome.done:
+        target = session.expert_action()
+        try:
+            session.step(target.pos, target.quat, target.gripper)
+        except SimulationError:
+            break  # the outcome is now "sim_error"
+        obs = session.observe(render=False)
+        t.append(session.time_s)
+        ee.append(obs.ee_pos[0].copy())
+        base.append(obs.base_pos[0].copy())
+    out = session.outcome
+    return {"force_n": force_n, "duration_s": duration_s, "seed": seed, "success": bool(out.success),
+            "reason": None if out.success else out.reason, "t": t, "ee": ee, "base": base}
+
+
+def run_task_push(args, forces, durations) -> dict:
+    """Success rate of the legged expert under pushes during ``args.task`` (vs. unperturbed)."""
+    from collections import Counter
+
+    from hclm_lerobot.tasks.session import Session, SessionConfig
+
+    seeds = [args.seed + k for k in range(args.task_trials)]
+    session = Session(SessionConfig(task=args.task, locomotion=args.locomotion, render_cameras=False))
+    cells, nominal = [], {}
+    try:
+        bar = tqdm(total=len(seeds) * (1 + len(forces) * len(durations)), desc=f"push on {args.task}", file=sys.stderr, disable=None)
+        for seed in seeds:
+            nominal[seed] = task_push_episode(session, 0.0, 0.1, seed, args.push_at_s)
+            bar.update()
+        base_rate = sum(r["success"] for r in nominal.values()) / len(seeds)
+        series = None
+        for f in forces:
+            for d in durations:
+                runs = []
+                for seed in seeds:
+                    runs.append(task_push_episode(session, f, d, seed, args.push_at_s))
+                    bar.update()
+                rate = sum(r["success"] for r in runs) / len(runs)
+                cells.append({"force_n": f, "duration_s": d, "successes": sum(r["success"] for r in runs), "trials": len(runs),
+                              "success_rate": rate, "drop": base_rate - rate,
+                              "failures": dict(Counter(r["reason"] for r in runs if not r["success"]))})
+                if f == 100.0 and d == 0.2:
+                    pushed, ref = runs[0], nominal[seeds[0]]
+                    n = min(len(pushed["t"]), len(ref["t"]))
+                    series = {
+                        "seed": seeds[0], "t": pushed["t"][:n],
+                        "ee_dev_m": np.linalg.norm(np.subtract(pushed["ee"][:n], ref["ee"][:n]), axis=1).tolist(),
+                        "base_dev_m": np.linalg.norm(np.subtract(pushed["base"][:n], ref["base"][:n])[:, :2], axis=1).tolist(),
+                    }
+        bar.close()
+    finally:
+        session.close()
+    return {"task": args.task, "push_at_s": args.push_at_s, "seeds": seeds, "unperturbed_success_rate": base_rate,
+            "unperturbed_failures": dict(Counter(r["reason"] for r in nominal.values() if not r["success"])),
+            "cells": cells, "series_100n_0p2s": series}
+
+
+def _task_push_figures(task: dict, forces, durations, out: Path) -> list[str]:
+    plt = _plt()
+    drop = np.full((len(durations), len(forces)), np.nan)
+    for c in task["cells"]:
+        drop[durations.index(c["duration_s"]), forces.index(c["force_n"])] = 100 * c["drop"]
+    fig, ax = plt.subplots(figsize=(6.5, 3.6))
+    im = ax.imshow(drop, origin="lower", cmap="magma_r", aspect="auto", vmin=0, vmax=100)
+    ax.set_xticks(range(len(forces)), [f"{f:.0f}" for f in forces])
+    ax.set_yticks(range(len(durations)), [f"{d:.1f}" for d in durations])
+    ax.set_xlabel("push force [N]")
+    ax.set_ylabel("duration [s]")
+    ax.set_title(f"{task['task']}: success-rate drop [%] (unperturbed {100 * task['unperturbed_success_rate']:.0f} %)")
+    for (a, b), v in np.ndenumerate(drop):
+        ax.text(b, a, f"{v:.0f}", ha="center", va="center", color="c", fontsize=9)
+    fig.colorbar(im, ax=ax)
+    fig.tight_layout()
+    fig.savefig(out / "push_task_heatmap.png", dpi=110)
+    plt.close(fig)
+    figures = [str(out / "push_task_heatmap.png")]
+    series = task["series_100n_0p2s"]
+    if series is not None:
+        fig, ax = plt.subplots(figsize=(7, 3.5))
+        ax.plot(series["t"], np.array(series["ee_dev_m"]) * 100, label="EE deviation from the unpushed run")
+        ax.plot(series["t"], np.array(series["base_dev_m"]) * 100, label="base deviation from the unpushed run")
+        ax.axvspan(task["push_at_s"], task["push_at_s"] + 0.2, color="red", alpha=0.15, label="100 N push, 0.2 s")
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel("deviation [cm]")
+        ax.set_title(f"{task['task']}, seed {series['seed']}: robot A")
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(out / "push_task_timeseries.png", dpi=110)
+        plt.close(fig)
+        figures.append(str(out / "push_task_timeseries.png"))
+    return figures
+
+
 def run_push(args) -> dict:
     forces = PUSH_FORCES_N if not args.quick else (50.0, 100.0)
     durations = PUSH_DURATIONS_S if not args.quick else (0.2,)
@@ -95,6 +201,11 @@ def run_push(args) -> dict:
     plt = _plt()
     out = args.output_dir
     out.mkdir(parents=True, exist_ok=True)
+    task = None
+    if args.task_trials > 0:
+        task_forces = forces if not args.quick else (100.0,)
+        task = run_task_push(args, task_forces, durations)
+        task_figures = _task_push_figures(task, task_forces, durations, out)
     grid = {k: np.full((len(durations), len(forces)), np.nan) for k in ("ee_dev_max_m", "base_dev_max_m", "fallen")}
     for r in results:
         i, j = durations.index(r["duration_s"]), forces.index(r["force_n"])
@@ -135,6 +246,9 @@ def run_push(args) -> dict:
         "at_100n_0p2s": {k: ref[k] for k in ("ee_dev_max_m", "base_dev_max_m", "fallen")},
         "figures": [str(out / "push_heatmap.png"), str(out / "push_timeseries.png")],
     }
+    if task is not None:
+        summary["task"] = task
+        summary["figures"] += task_figures
     _write_json(out / "push.json", summary)
     return summary
 
@@ -289,7 +403,7 @@ def run_table1(args) -> dict:
         for frame in ("W", "BW"):
             run_dir = out / "policies" / f"{task}_{frame}"
             _run_cli(train_cli.main, [
-                "--frame", frame, f"--dataset.repo_id=local/hclm_{task}", f"--dataset.root={root}",
+                "--frame", frame, "--in-memory", f"--dataset.repo_id=local/hclm_{task}", f"--dataset.root={root}",
                 f"--output_dir={run_dir}", f"--steps={args.train_steps}", f"--batch_size={args.batch_size}",
                 "--policy.use_images=false", "--policy.device=cpu", "--num_workers=0",
                 f"--save_freq={args.train_steps}", "--log_freq=100", f"--seed={args.seed}",
@@ -345,6 +459,10 @@ def build_parser() -> argparse.ArgumentParser:
         s.add_argument("--quick", action="store_true", help="the smallest size (for tests)")
         s.add_argument("--json", action="store_true")
         s.add_argument("--locomotion", choices=("legged", "ideal"), default="legged" if name == "push" else "ideal")
+        if name == "push":
+            s.add_argument("--task", default="carrying", help="scenario for the success-rate part")
+            s.add_argument("--task-trials", type=int, default=5, help="seeded expert episodes per push cell (0: skip)")
+            s.add_argument("--push-at-s", type=float, default=12.0, help="push time in the episode [s] (carrying: mid-carry)")
         if name == "compliance":
             s.add_argument("--drift-rate", type=float, default=0.03, help="reference drift speed per arm [m/s]")
         if name == "table1":
@@ -361,6 +479,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.experiment == "push" and args.quick:
+        args.task_trials = min(args.task_trials, 1)
     if args.experiment == "table1" and args.quick:
         args.demos, args.train_steps, args.trials, args.batch_size = 2, 2, 1, 2
     start = time.perf_counter()

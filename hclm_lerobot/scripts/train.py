@@ -1,6 +1,6 @@
 """``hclm-train``: ``lerobot-train`` with the HCLM diffusion policy plugin loaded.
 
-Every argument except ``--frame`` and ``--json`` goes to ``lerobot-train`` unchanged (run as
+Every argument except ``--frame``, ``--in-memory`` and ``--json`` goes to ``lerobot-train`` unchanged (run as
 ``python -m lerobot.scripts.lerobot_train`` with this interpreter; its output goes to stderr).
 These defaults are added unless the command line sets them already:
 
@@ -11,6 +11,9 @@ These defaults are added unless the command line sets them already:
     --dataset.video_backend=pyav             (torchcodec needs a system FFmpeg)
 
 ``--frame BW|W`` sets ``--policy.frame`` (BW: canonical, the default of the policy; W: world).
+``--in-memory`` serves a low-dimensional dataset (no cameras, e.g. with ``--policy.use_images=false``)
+from memory: the same training, about 80x faster data loading on CPU
+(:mod:`hclm_lerobot.datasets.in_memory`).
 
 Example:
     hclm-train --dataset.repo_id=local/handover --dataset.root=data/handover \\
@@ -29,6 +32,7 @@ from pathlib import Path
 from hclm_lerobot.scripts._cli import emit
 
 LEROBOT_TRAIN_MODULE = "lerobot.scripts.lerobot_train"
+IN_MEMORY_TRAIN_MODULE = "hclm_lerobot.scripts._lerobot_train_in_memory"
 DEFAULTS: tuple[tuple[str, str], ...] = (
     ("--policy.type", "hclm_diffusion"),
     ("--policy.discover_packages_path", "hclm_lerobot"),
@@ -49,6 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="All other arguments are lerobot-train's (see lerobot-train --help).",
     )
     p.add_argument("--frame", type=str.upper, choices=("BW", "W"), default=None, help="policy frame (sets --policy.frame)")
+    p.add_argument("--in-memory", action="store_true", help="serve a dataset without cameras from memory (fast CPU training)")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last stdout line")
     return p
 
@@ -88,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
         args = lerobot_train_args(forwarded, ours.frame)
     except ValueError as exc:
         parser.error(str(exc))
-    cmd = [sys.executable, "-m", LEROBOT_TRAIN_MODULE, *args]
+    cmd = [sys.executable, "-m", IN_MEMORY_TRAIN_MODULE if ours.in_memory else LEROBOT_TRAIN_MODULE, *args]
     print(f"hclm-train: {shlex.join(cmd)}", file=sys.stderr, flush=True)
     start = time.perf_counter()
     # lerobot-train's own stdout goes to our stderr: with --json our stdout holds just the result.

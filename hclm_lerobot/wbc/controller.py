@@ -160,6 +160,17 @@ def validate_targets(pos, quat, gripper) -> EETargets:
     return EETargets(pos.copy(), quat_normalize(quat), np.clip(gripper, 0.0, 1.0))
 
 
+def base_motion_correction(jac: np.ndarray, damping: float = 1e-3) -> np.ndarray:
+    """``M = J_q⁺ J_b`` (6, 6): arm rates ``−M ν_b`` cancel the EE motion a base twist ``ν_b`` causes.
+
+    ``jac = [J_b | J_q]`` (6, 12) is the EE Jacobian over ``ν = [v_b, ω_b, q̇]``;
+    ``J_q⁺ = J_qᵀ (J_q J_qᵀ + μ I)⁻¹`` is the damped pseudo-inverse (``μ = damping``). The same map
+    turns a small base displacement ``δ = [δp; δθ]`` into the arm correction ``δq = −M δ``.
+    """
+    jq = jac[:, 6:]
+    return jq.T @ np.linalg.solve(jq @ jq.T + damping * np.eye(6), jac[:, :6])
+
+
 class WholeBodyController:
     """Runs both robots' WBC at 100 Hz on a :class:`DualRobotScene` (see the module docstring)."""
 
@@ -430,9 +441,8 @@ class WholeBodyController:
                 if self._twist_filters[i] is not None:
                     measured = self._twist_filters[i].update(measured)
                 d_base = cfg.base_motion_gain * (measured - nu[:6])
-                jq = jac[:, 6:]
-                # Damped least squares J_q⁺ v = J_qᵀ (J_q J_qᵀ + μ I)⁻¹ v, as one solve.
-                qd -= jq.T @ np.linalg.solve(jq @ jq.T + 1e-3 * np.eye(6), jac[:, :6] @ d_base)
+                m_corr = base_motion_correction(jac)
+                qd -= m_corr @ d_base
             limit = cfg.qp.limits.velocity_limit[6:]
             qd = np.clip(qd, -limit, limit)
             self._q_cmd[i] = self._q_cmd[i] + qd * cfg.tick_dt_s
@@ -441,9 +451,8 @@ class WholeBodyController:
                 self._q_lead[i] = self._servo_lag_s * qd
             if cfg.arm_inner_loop:
                 v_meas, w_body = scene.base_twist(i)
-                jq = jac[:, 6:]
-                # M = J_q⁺ J_b maps a base displacement [δp; δθ] (world) to the arm correction −M δ.
-                m_corr = jq.T @ np.linalg.solve(jq @ jq.T + 1e-3 * np.eye(6), jac[:, :6])
+                if not cfg.compensate_base_motion:
+                    m_corr = base_motion_correction(jac)
                 self._inner[i] = (pos_b.copy(), quat_b.copy(), v_meas, quat_to_matrix(quat_b) @ w_body, m_corr)
             yaw = float(quat_to_rpy(quat_b)[2])
             c, s = np.cos(yaw), np.sin(yaw)
