@@ -383,69 +383,82 @@ def run_compliance(args) -> dict:
 
 
 # ---------------------------------------------------------------------------------------- table1
+def _table1_frame(args, task: str, frame: str, root: Path) -> list[dict]:
+    """Train one policy in ``frame`` on ``root`` and evaluate it under both orientations."""
+    run_dir = args.output_dir / "policies" / f"{task}_{frame}"
+    t0 = time.perf_counter()
+    _run_module("hclm_lerobot.scripts.train", [
+        "--frame", frame, "--in-memory", f"--dataset.repo_id=local/hclm_{task}", f"--dataset.root={root}",
+        f"--output_dir={run_dir}", f"--steps={args.train_steps}", f"--batch_size={args.batch_size}",
+        "--policy.use_images=false", "--policy.device=cpu", "--num_workers=0",
+        f"--save_freq={args.train_steps}", "--log_freq=100", f"--seed={args.seed}",
+        f"--policy.scheduler_warmup_steps={min(500, args.train_steps // 10)}",
+        f"--policy.prediction_type={args.prediction_type}", f"--policy.optimizer_lr={args.lr}",
+    ], threads=args.threads, parse_json=False)
+    train_s = time.perf_counter() - t0
+    ckpt = run_dir / "checkpoints" / "last" / "pretrained_model"
+    cells = []
+    for orientation in ("nominal", "arbitrary"):
+        res = _run_module("hclm_lerobot.scripts.eval", [
+            "--task", task, "--orientation", orientation, "--frame", frame, "--policy", str(ckpt),
+            "--trials", str(args.trials), "--seed", str(args.seed + 1000), "--locomotion", args.locomotion, "--json",
+        ], threads=args.threads)
+        cells.append({"task": task, "frame": frame, "orientation": orientation, "successes": res["successes"],
+                      "trials": res["trials"], "failures": res.get("failures", {}), "seeds": res.get("seeds"),
+                      "train_wall_s": round(train_s, 1), "eval_wall_s": res.get("wall_s")})
+    return cells
+
+
 def run_table1(args) -> dict:
-    from hclm_lerobot.scripts import eval as eval_cli
-    from hclm_lerobot.scripts import record as record_cli
-    from hclm_lerobot.scripts import train as train_cli
+    from concurrent.futures import ThreadPoolExecutor
 
     out = args.output_dir
     tasks = args.tasks.split(",")
-    cells = []
+    cells, demos = [], {}
     for task in tasks:
         root = out / "data" / task
-        rec = {"episodes_recorded": None}
         if not (args.reuse_data and (root / "meta" / "info.json").is_file()):
-            rec = _run_cli(record_cli.main, [
-            "--task", task, "--episodes", str(args.demos), "--root", str(root), "--repo-id", f"local/hclm_{task}",
-            "--orientation", "nominal", "--seed", str(args.seed), "--locomotion", args.locomotion,
+            rec = _run_module("hclm_lerobot.scripts.record", [
+                "--task", task, "--episodes", str(args.demos), "--root", str(root), "--repo-id", f"local/hclm_{task}",
+                "--orientation", "nominal", "--seed", str(args.seed), "--locomotion", args.locomotion,
                 "--no-images", "--no-video", "--json",
-            ])
-        for frame in ("W", "BW"):
-            run_dir = out / "policies" / f"{task}_{frame}"
-            _run_cli(train_cli.main, [
-                "--frame", frame, "--in-memory", f"--dataset.repo_id=local/hclm_{task}", f"--dataset.root={root}",
-                f"--output_dir={run_dir}", f"--steps={args.train_steps}", f"--batch_size={args.batch_size}",
-                "--policy.use_images=false", "--policy.device=cpu", "--num_workers=0",
-                f"--save_freq={args.train_steps}", "--log_freq=100", f"--seed={args.seed}",
-                f"--policy.scheduler_warmup_steps={min(100, args.train_steps // 10)}",
-                f"--policy.prediction_type={args.prediction_type}",
-            ], parse_json=False)
-            ckpt = run_dir / "checkpoints" / "last" / "pretrained_model"
-            for orientation in ("nominal", "arbitrary"):
-                res = _run_cli(eval_cli.main, [
-                    "--task", task, "--orientation", orientation, "--frame", frame, "--policy", str(ckpt),
-                    "--trials", str(args.trials), "--seed", str(args.seed + 1000), "--locomotion", args.locomotion, "--json",
-                ])
-                cells.append({"task": task, "frame": frame, "orientation": orientation, "successes": res["successes"],
-                              "trials": res["trials"], "failures": res.get("failures", {}), "demos": rec.get("episodes_recorded")})
+            ], threads=args.threads)
+            demos[task] = rec.get("episodes_recorded")
+        else:
+            demos[task] = json.loads((root / "meta" / "info.json").read_text())["total_episodes"]
+        # W and BW train and evaluate side by side (one process each; --jobs 1 runs them in turn).
+        with ThreadPoolExecutor(max_workers=args.jobs) as pool:
+            for frame_cells in pool.map(lambda f: _table1_frame(args, task, f, root), ("W", "BW")):
+                cells += [{**c, "demos": demos[task]} for c in frame_cells]
     lines = ["| task | W nominal | W arbitrary | BW nominal | BW arbitrary |", "|---|---|---|---|---|"]
     for task in tasks:
         row = {(c["frame"], c["orientation"]): f"{c['successes']}/{c['trials']}" for c in cells if c["task"] == task}
         lines.append(f"| {task} | {row[('W','nominal')]} | {row[('W','arbitrary')]} | {row[('BW','nominal')]} | {row[('BW','arbitrary')]} |")
     table = "\n".join(lines)
-    (out / "table1.md").parent.mkdir(parents=True, exist_ok=True)
+    out.mkdir(parents=True, exist_ok=True)
     (out / "table1.md").write_text(table + "\n")
     print(table, file=sys.stderr)
     summary = {"experiment": "table1", "cells": cells, "table_markdown": table, "locomotion": args.locomotion,
-               "demos": args.demos, "train_steps": args.train_steps, "trials": args.trials, "seed": args.seed}
+               "demos": demos, "train_steps": args.train_steps, "batch_size": args.batch_size, "lr": args.lr,
+               "prediction_type": args.prediction_type, "trials": args.trials, "seed": args.seed}
     _write_json(out / "table1.json", summary)
     return summary
 
 
-def _run_cli(fn, argv: list[str], parse_json: bool = True) -> dict:
-    """Run another hclm CLI in-process, capturing its JSON line."""
-    import contextlib
-    import io
+def _run_module(module: str, argv: list[str], threads: int | None = None, parse_json: bool = True) -> dict:
+    """Run ``python -m module argv`` (an hclm CLI) in a subprocess; its JSON line, stderr passed on."""
+    import os
+    import subprocess
 
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        rc = fn(argv)
-    text = buf.getvalue()
-    if rc not in (0, None):
-        raise SystemExit(f"{fn.__module__} failed ({rc}): {text[-2000:]}")
+    env = dict(os.environ)
+    if threads:
+        env.update(OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
+    proc = subprocess.run([sys.executable, "-m", module, *argv], stdout=subprocess.PIPE, text=True, env=env, check=False)
+    if proc.returncode != 0:
+        raise SystemExit(f"{module} failed ({proc.returncode}): {proc.stdout[-2000:]}")
     if not parse_json:
         return {}
-    last = [line for line in text.strip().splitlines() if line.startswith("{")][-1]
+    last = [line for line in proc.stdout.strip().splitlines() if line.startswith("{")][-1]
     return json.loads(last)
 
 
@@ -470,6 +483,9 @@ def build_parser() -> argparse.ArgumentParser:
             s.add_argument("--demos", type=int, default=50)
             s.add_argument("--train-steps", type=int, default=3000)
             s.add_argument("--batch-size", type=int, default=64)
+            s.add_argument("--lr", type=float, default=2e-4, help="learning rate (cosine schedule)")
+            s.add_argument("--jobs", type=int, choices=(1, 2), default=2, help="train/evaluate W and BW side by side")
+            s.add_argument("--threads", type=int, default=1, help="torch/OpenMP threads per process")
             s.add_argument("--trials", type=int, default=20)
             s.add_argument("--reuse-data", action="store_true", help="keep an already recorded dataset under OUTPUT_DIR/data")
             s.add_argument("--prediction-type", choices=("epsilon", "sample"), default="sample",
