@@ -55,10 +55,29 @@ def test_compliance_quick(tmp_path):
     assert (tmp_path / "compliance_internal_force.png").is_file()
 
 
+@pytest.fixture(scope="module")
+def table1_quick(tmp_path_factory):
+    out = tmp_path_factory.mktemp("table1")
+    return _run(["table1", "--tasks", "carrying", "--locomotion", "ideal"], out, timeout=1400), out
+
+
 @pytest.mark.timeout(1500)
-def test_table1_quick(tmp_path):
+def test_table1_quick(table1_quick):
     """Record, train W and BW, evaluate both orientations: the Table I layout is produced."""
-    res = _run(["table1", "--tasks", "carrying"], tmp_path, timeout=1400)
+    res, out = table1_quick
     assert {(c["frame"], c["orientation"]) for c in res["cells"]} == {
         ("W", "nominal"), ("W", "arbitrary"), ("BW", "nominal"), ("BW", "arbitrary")}
-    assert "| carrying |" in res["table_markdown"] and (tmp_path / "table1.md").is_file()
+    assert "| carrying |" in res["table_markdown"] and (out / "table1.md").is_file()
+    assert res["demos"] == {"carrying": 2}
+
+
+@pytest.mark.timeout(1500)
+def test_latency_quick(table1_quick, tmp_path):
+    """The latency sweep evaluates a checkpoint at the first and last latency and draws the curve."""
+    _, out = table1_quick
+    ckpt = out / "policies" / "carrying_BW" / "checkpoints" / "last" / "pretrained_model"
+    res = _run(["latency", "--policy", str(ckpt), "--latencies", "0,150,400", "--locomotion", "ideal"], tmp_path)
+    assert [r["latency_ms"] for r in res["rows"]] == [0.0, 400.0]
+    assert [r["latency_steps"] for r in res["rows"]] == [0, 8]
+    assert all(r["trials"] == 1 for r in res["rows"])
+    assert (tmp_path / "latency.png").stat().st_size > 1000

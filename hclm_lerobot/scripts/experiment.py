@@ -12,6 +12,9 @@
 * ``compliance``: uncoordinated reference drift injected while both grippers hold the object
   (handover exchange, carrying), with and without cooperative admittance: internal force norm
   over time (PNG) and peaks.
+* ``latency``: one trained policy evaluated with simulated inference latencies (asynchronous
+  chunks, :mod:`hclm_lerobot.envs.rollout`): success rate against latency (PNG) and the largest
+  latency before success drops.
 * ``table1``: W vs BW policies trained from the same expert dataset, evaluated under nominal and
   arbitrary orientations (the paper's Table I layout).
 
@@ -445,6 +448,55 @@ def run_table1(args) -> dict:
     return summary
 
 
+def run_latency(args) -> dict:
+    """Success of one trained policy against simulated inference latency (asynchronous chunks)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    if args.policy is None:
+        raise SystemExit("hclm-experiment latency: --policy CHECKPOINT is required")
+    latencies = [float(x) for x in args.latencies.split(",")]
+    if args.quick:
+        latencies = latencies[:1] + latencies[-1:] if len(latencies) > 1 else latencies
+
+    def one(latency_ms: float) -> dict:
+        res = _run_module("hclm_lerobot.scripts.eval", [
+            "--task", args.task, "--orientation", args.orientation, "--policy", str(args.policy),
+            "--trials", str(args.trials), "--seed", str(args.seed), "--locomotion", args.locomotion,
+            "--latency-ms", str(latency_ms), "--json",
+        ], threads=args.threads)
+        return {"latency_ms": latency_ms, "latency_steps": res["latency_steps"], "successes": res["successes"],
+                "trials": res["trials"], "success_rate": res["success_rate"], "failures": res["failures"]}
+
+    with ThreadPoolExecutor(max_workers=args.jobs) as pool:
+        rows = list(pool.map(one, latencies))
+    out = args.output_dir
+    out.mkdir(parents=True, exist_ok=True)
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 3.4))
+    ax.plot([r["latency_ms"] for r in rows], [100 * r["success_rate"] for r in rows], "o-")
+    ax.axvline(50.0 * args.n_action_steps / 2, color="k", lw=0.8, ls=":", label="d = T_a / 2 (latency fully hidden below)")
+    ax.set_xlabel("inference latency [ms]")
+    ax.set_ylabel("success rate [%]")
+    ax.set_ylim(-5, 105)
+    ax.set_title(f"{args.task}, {args.orientation}: {args.trials} trials per point")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "latency.png", dpi=110)
+    plt.close(fig)
+    base = rows[0]["success_rate"]
+    max_tolerated = None  # the largest latency up to which no point fell more than `tolerance` below the first
+    for r in rows:
+        if r["success_rate"] < base - args.tolerance:
+            break
+        max_tolerated = r["latency_ms"]
+    summary = {"experiment": "latency", "policy": str(args.policy), "task": args.task, "orientation": args.orientation,
+               "locomotion": args.locomotion, "seed": args.seed, "rows": rows, "tolerance": args.tolerance,
+               "max_tolerated_latency_ms": max_tolerated,
+               "figures": [str(out / "latency.png")]}
+    _write_json(out / "latency.json", summary)
+    return summary
+
+
 def _run_module(module: str, argv: list[str], threads: int | None = None, parse_json: bool = True) -> dict:
     """Run ``python -m module argv`` (an hclm CLI) in a subprocess; its JSON line, stderr passed on."""
     import os
@@ -465,17 +517,27 @@ def _run_module(module: str, argv: list[str], threads: int | None = None, parse_
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hclm-experiment", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="experiment", required=True)
-    for name in ("push", "obstacle", "compliance", "table1"):
+    for name in ("push", "obstacle", "compliance", "table1", "latency"):
         s = sub.add_parser(name)
         s.add_argument("--output-dir", type=Path, default=Path(f"outputs/experiments/{name}"))
         s.add_argument("--seed", type=int, default=0)
         s.add_argument("--quick", action="store_true", help="the smallest size (for tests)")
         s.add_argument("--json", action="store_true")
-        s.add_argument("--locomotion", choices=("legged", "ideal"), default="legged" if name == "push" else "ideal")
+        s.add_argument("--locomotion", choices=("legged", "ideal"), default="legged" if name in ("push", "table1", "latency") else "ideal")
         if name == "push":
             s.add_argument("--task", default="carrying", help="scenario for the success-rate part")
             s.add_argument("--task-trials", type=int, default=5, help="seeded expert episodes per push cell (0: skip)")
             s.add_argument("--push-at-s", type=float, default=12.0, help="push time in the episode [s] (carrying: mid-carry)")
+        if name == "latency":
+            s.add_argument("--policy", type=Path, default=None, help="hclm_diffusion checkpoint (pretrained_model folder)")
+            s.add_argument("--task", default="carrying")
+            s.add_argument("--orientation", choices=("nominal", "arbitrary"), default="nominal")
+            s.add_argument("--latencies", default="0,100,200,300,400,600", help="comma-separated, ms")
+            s.add_argument("--trials", type=int, default=10)
+            s.add_argument("--tolerance", type=float, default=0.1, help="success-rate drop that counts as a drop")
+            s.add_argument("--n-action-steps", type=int, default=8, help="T_a of the policy (for the figure's marker)")
+            s.add_argument("--jobs", type=int, choices=(1, 2), default=2)
+            s.add_argument("--threads", type=int, default=1)
         if name == "compliance":
             s.add_argument("--drift-rate", type=float, default=0.03, help="reference drift speed per arm [m/s]")
         if name == "table1":
@@ -500,7 +562,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.experiment == "table1" and args.quick:
         args.demos, args.train_steps, args.trials, args.batch_size = 2, 2, 1, 2
     start = time.perf_counter()
-    runner = {"push": run_push, "obstacle": run_obstacle, "compliance": run_compliance, "table1": run_table1}[args.experiment]
+    if args.experiment == "latency" and args.quick:
+        args.trials = 1
+    runner = {"push": run_push, "obstacle": run_obstacle, "compliance": run_compliance, "table1": run_table1,
+              "latency": run_latency}[args.experiment]
     summary = runner(args)
     summary["wall_s"] = round(time.perf_counter() - start, 1)
     emit(summary, args.json)
