@@ -30,7 +30,7 @@ from lerobot.utils.errors import DeviceAlreadyConnectedError, DeviceNotConnected
 from lerobot.utils.feature_utils import hw_to_dataset_features
 
 from hclm_lerobot.datasets import schema
-from hclm_lerobot.datasets.policy_frame import PolicyFrame
+from hclm_lerobot.datasets.policy_frame import EE_SIGN_REFERENCE, PolicyFrame
 from hclm_lerobot.geometry import CanonicalFrame
 from hclm_lerobot.envs import HCLMEnvConfig
 from hclm_lerobot.envs.rollout import ChunkSchedule, latency_steps
@@ -301,9 +301,9 @@ def test_observed_quaternions_are_sign_continuous(robot, teleop):
         quats.append(_state(robot.get_observation()))
         robot.send_action(teleop.get_action())
     quats = np.stack(quats)
-    for sl in schema.QUAT_SLICES:
+    for sl, ref in zip(schema.QUAT_SLICES, EE_SIGN_REFERENCE, strict=True):
         q = quats[:, sl]
-        assert q[0, 0] >= 0.0
+        assert q[0] @ ref >= 0.0
         assert np.all(np.sum(q[1:] * q[:-1], axis=1) >= 0.0)
 
 
@@ -451,3 +451,23 @@ def test_lerobot_record_cli_records_one_seeded_episode_per_dataset_episode(tmp_p
             np.testing.assert_allclose(ds[index][schema.OBS_STATE].numpy(), expected, atol=1e-5)
     finally:
         fresh.disconnect()
+
+
+def test_first_quaternion_sign_is_the_same_in_every_episode_for_a_robot_facing_the_other_way():
+    """Robot 2's first EE quaternion (≈ (0, 0, 0, ±1)) gets one sign whatever sign the simulator's
+    w >= 0 convention happened to give; later states stay continuous with the previous one."""
+    pos = np.array([[0.4, 0.0, 0.4], [1.4, 0.0, 0.4]])
+    a = np.array([0.99, 0.1, 0.0, 0.05])
+    b = np.array([0.004, -0.14, 0.003, 0.99])
+    firsts = []
+    for sign_b in (1.0, -1.0):
+        view = PolicyFrame("W")
+        view.begin_episode(CanonicalFrame.identity())
+        quat = np.stack([a, sign_b * b])
+        quat /= np.linalg.norm(quat, axis=1, keepdims=True)
+        first = schema.split_state(view.state(pos, quat, np.zeros(2))).quat
+        firsts.append(first)
+        assert first[0, 0] > 0 and first[1, 3] > 0
+        later = schema.split_state(view.state(pos, -quat, np.zeros(2))).quat  # the simulator flips: continuity
+        np.testing.assert_allclose(later, first)
+    np.testing.assert_allclose(firsts[0], firsts[1])

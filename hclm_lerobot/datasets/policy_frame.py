@@ -34,7 +34,7 @@ from hclm_lerobot.datasets.schema import (
 from hclm_lerobot.errors import ActionError
 from hclm_lerobot.geometry import CanonicalFrame, Frame
 
-__all__ = ["CAMERA_NAMES", "PolicyFrame", "WorldTargets", "align_quat_signs", "pack_state", "unpack_state"]
+__all__ = ["CAMERA_NAMES", "EE_SIGN_REFERENCE", "PolicyFrame", "WorldTargets", "align_quat_signs", "pack_state", "unpack_state"]
 
 # Camera names of the wrist images as robots and envs report them (LeRobot adds "observation.images.").
 CAMERA_NAMES: tuple[str, ...] = tuple(key.removeprefix("observation.images.") for key in IMAGE_KEYS)
@@ -67,6 +67,13 @@ def unpack_state(v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     quat = np.stack([v[s] for s in QUAT_SLICES])
     grip = np.array([v[i] for i in GRIPPER_INDICES])
     return pos, quat, grip
+
+
+# Sign references for an episode's first EE quaternions (policy frame): robot 1 faces +x, robot 2
+# faces it (−x) in every nominal layout, so their EE orientations stay well inside these hemispheres.
+# ``w >= 0`` alone would be ambiguous for robot 2 (``q ≈ (0, 0, 0, ±1)``): its sign would differ
+# from episode to episode and make the policy's quaternion targets bimodal.
+EE_SIGN_REFERENCE = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
 
 
 def align_quat_signs(quat: np.ndarray, reference: np.ndarray | None) -> np.ndarray:
@@ -116,7 +123,7 @@ class PolicyFrame:
         Advances the sign memory: the returned quaternions are continuous with the previous call's.
         """
         pos, quat = self.transform.to_canonical(ee_pos, ee_quat)
-        quat = align_quat_signs(quat, self._last_quat)
+        quat = align_quat_signs(quat, EE_SIGN_REFERENCE if self._last_quat is None else self._last_quat)
         self._last_quat = quat
         return pack_state(pos, quat, np.asarray(gripper, dtype=np.float64))
 
@@ -156,7 +163,8 @@ class PolicyFrame:
     def world_to_action(self, pos: np.ndarray, quat: np.ndarray, gripper: np.ndarray) -> np.ndarray:
         """World targets -> a (16,) action in the policy frame, signs aligned with the latest state."""
         p, q = self.transform.to_canonical(pos, quat)
-        return pack_state(p, align_quat_signs(q, self._last_quat), np.asarray(gripper, dtype=np.float64))
+        ref = EE_SIGN_REFERENCE if self._last_quat is None else self._last_quat
+        return pack_state(p, align_quat_signs(q, ref), np.asarray(gripper, dtype=np.float64))
 
     def world_to_action_keep_sign(self, pos: np.ndarray, quat: np.ndarray, gripper: np.ndarray) -> np.ndarray:
         """World targets -> a (16,) action in the policy frame, each quaternion keeping its sign.

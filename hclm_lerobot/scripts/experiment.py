@@ -523,7 +523,7 @@ def build_parser() -> argparse.ArgumentParser:
         s.add_argument("--seed", type=int, default=0)
         s.add_argument("--quick", action="store_true", help="the smallest size (for tests)")
         s.add_argument("--json", action="store_true")
-        s.add_argument("--locomotion", choices=("legged", "ideal"), default="legged" if name in ("push", "table1", "latency") else "ideal")
+        s.add_argument("--locomotion", choices=("legged", "ideal"), default="legged")
         if name == "push":
             s.add_argument("--task", default="carrying", help="scenario for the success-rate part")
             s.add_argument("--task-trials", type=int, default=5, help="seeded expert episodes per push cell (0: skip)")
