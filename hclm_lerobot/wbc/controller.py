@@ -88,11 +88,10 @@ class WBCConfig:
     arm_inner_loop: bool = False
     # Lead the position servos by their damping lag: target = q_cmd + (k_v / k_p) q̇_cmd.
     servo_velocity_lead: bool = True
-    # Lead the whole commanded rate (True) or only its base-motion compensation part (False).
-    servo_lead_on_task: bool = True
-    # Leave the admittance's yield rate J_q⁺ Δẋ_adm out of the lead: through a stiff closed chain
-    # a lead on it is a direct force → position feedthrough (loop gain ≈ k_chain (k_v/k_p) / D > 1).
-    servo_lead_skips_admittance: bool = False
+    # While both grippers hold the shared object the lead is off: through the stiff closed chain it
+    # turns every force-driven rate (admittance yield, feedback) into an immediate position step
+    # that the partner feels as force (measured: ‖f_int‖ oscillating at 20–90 N in carrying).
+    servo_lead_in_closed_chain: bool = False
     # With False the EE task acts on the arm only and the base follows the MPC reference alone.
     ee_task_moves_base: bool = True
     qp_dcbf_gamma_per_tick: float = 0.05
@@ -292,6 +291,7 @@ class WholeBodyController:
         self._adm_offset += adm_twist * cfg.tick_dt_s - leak * self._adm_offset
 
         # 4. reactive QP and 5. execution
+        closed_chain = self.shared_object is not None and bool(np.all(target.gripper > 0.5))
         qp_failed = [False, False]
         for i in range(N_ROBOTS):
             ee = ee_now[i]
@@ -331,7 +331,7 @@ class WholeBodyController:
                 self.stats["qp_failures"] += 1
                 nu = np.zeros(12)
             self._nu_cmd[i] = nu
-            self._execute(i, nu, jac, base[i], q_arm[i], target.gripper[i], hold=qp_failed[i], adm_twist=adm_twist[i])
+            self._execute(i, nu, jac, base[i], q_arm[i], target.gripper[i], hold=qp_failed[i], closed_chain=closed_chain)
         reactive_ms = (time.perf_counter() - t0) * 1e3
 
         self._substep = 0
@@ -431,11 +431,10 @@ class WholeBodyController:
         return float(np.linalg.norm(f_int[:, :3]))
 
     def _execute(self, i: int, nu: np.ndarray, jac: np.ndarray, base, q_arm: np.ndarray, gripper: float, hold: bool,
-                 adm_twist: np.ndarray | None = None) -> None:
+                 closed_chain: bool = False) -> None:
         cfg, scene = self.config, self.scene
         pos_b, quat_b = base
         qd = nu[6:].copy()
-        qd_base = np.zeros_like(qd)
         if hold:
             self.locomotion[i].set_twist(np.zeros(3))
             self._inner[i] = None
@@ -449,18 +448,15 @@ class WholeBodyController:
                     measured = self._twist_filters[i].update(measured)
                 d_base = cfg.base_motion_gain * (measured - nu[:6])
                 m_corr = base_motion_correction(jac)
-                qd_base = -(m_corr @ d_base)
-                qd += qd_base
+                qd -= m_corr @ d_base
             limit = cfg.qp.limits.velocity_limit[6:]
             qd = np.clip(qd, -limit, limit)
             self._q_cmd[i] = self._q_cmd[i] + qd * cfg.tick_dt_s
             self._q_cmd[i] = np.clip(self._q_cmd[i], q_arm - cfg.arm_leash_rad, q_arm + cfg.arm_leash_rad)
-            if cfg.servo_velocity_lead:
-                lead_qd = qd if cfg.servo_lead_on_task else np.clip(qd_base, -limit, limit)
-                if cfg.servo_lead_on_task and cfg.servo_lead_skips_admittance and adm_twist is not None and np.any(adm_twist):
-                    jq = jac[:, 6:]
-                    lead_qd = lead_qd - jq.T @ np.linalg.solve(jq @ jq.T + 1e-3 * np.eye(6), adm_twist)
-                self._q_lead[i] = self._servo_lag_s * lead_qd
+            if cfg.servo_velocity_lead and (cfg.servo_lead_in_closed_chain or not closed_chain):
+                self._q_lead[i] = self._servo_lag_s * qd
+            else:
+                self._q_lead[i] = np.zeros(arx.N_ARM)
             if cfg.arm_inner_loop:
                 v_meas, w_body = scene.base_twist(i)
                 if not cfg.compensate_base_motion:
