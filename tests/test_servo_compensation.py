@@ -76,3 +76,32 @@ def test_a_100n_push_moves_the_base_several_cm_and_the_ee_under_2cm(inner_loop):
     ee_dev, base_dev = _hold(WBCConfig(arm_inner_loop=inner_loop), force_n=100.0, after_s=2.5)
     assert base_dev > 0.04
     assert ee_dev < 0.02
+
+
+def _carry_internal_force_p95(wbc: WBCConfig) -> float:
+    """p95 of ‖f_int‖ [N] while both grippers hold the rod (ideal bases, expert, no perturbation)."""
+    from hclm_lerobot.tasks.session import Session, SessionConfig
+
+    session = Session(SessionConfig(task="carrying", locomotion="ideal", render_cameras=False, wbc=wbc))
+    session.reset(0)
+    forces = []
+    try:
+        while not session.outcome.done:
+            act = session.expert_action()
+            session.step(act.pos, act.quat, act.gripper)
+            if session.controller.shared_object is not None and np.all(act.gripper > 0.5):
+                forces.append(session.controller.internal_force_now())
+        assert session.outcome.success
+    finally:
+        session.close()
+    assert len(forces) > 100
+    return float(np.percentile(forces, 95))
+
+
+def test_no_servo_lead_inside_the_closed_chain():
+    """Leading the servos while both arms hold the rigid rod feeds force back as position steps:
+    the internal force rings. Off in the chain (the default), it stays a few newtons."""
+    quiet = _carry_internal_force_p95(WBCConfig())
+    ringing = _carry_internal_force_p95(WBCConfig(servo_lead_in_closed_chain=True))
+    assert quiet < 10.0
+    assert ringing > 2.0 * quiet
