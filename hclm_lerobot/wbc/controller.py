@@ -14,8 +14,11 @@ Per tick (``tick_dt_s`` = 10 ms), for each robot ``i``:
    the posture task, under velocity/joint limits, heading-frame speed limits, ``v_z = ω_x =
    ω_y = 0`` (a legged base does not track them) and the DCBFs linearised over one tick.
 5. **Execution**: the arm rates are integrated into the position servos' targets (with the
-   measured base motion that the QP did not command compensated through ``J_q⁺``), the base
-   twist goes to the locomotion layer in the heading frame, grippers get their commands.
+   measured base motion that the QP did not command compensated through ``J_q⁺``), led by the
+   servos' damping lag ``(k_v/k_p) q̇`` (a position servo ``τ = k_p (q* − q) − k_v q̇`` trails a
+   ramp by exactly that; not while both grippers hold the shared object, where the lead would
+   feed force back as position steps); the base twist goes to the locomotion layer in the
+   heading frame, grippers get their commands.
 
 A QP failure (:class:`SolverError`) is turned into a safe hold for that tick (zero base twist,
 arm targets kept) and counted in :attr:`WholeBodyController.stats`.
