@@ -164,14 +164,17 @@ def test_interrupted_recording_keeps_finished_episodes(workdir):
     """Ctrl+C (SIGINT) after the first episode: exit 130, the JSON summary, and a loadable dataset
     holding exactly the episodes the summary reports (>= 1: the first was finished)."""
     root = workdir / "interrupted"
+    # Many episodes: on a loaded machine the reader may see "1/N" late, and the recorder must
+    # still be running when the signal arrives.
+    n_episodes = 20
     proc = subprocess.Popen(
-        [str(BIN / "hclm-record"), *_record_args(root, "local/hclm_int", 4)],
+        [str(BIN / "hclm-record"), *_record_args(root, "local/hclm_int", n_episodes)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=workdir, env=ENV, bufsize=1,
     )  # fmt: skip
     seen = ""
     deadline = time.monotonic() + 240
     try:
-        while "1/4" not in seen:  # the progress bar after episode 0 is saved
+        while f"1/{n_episodes}" not in seen:  # the progress bar after episode 0 is saved
             assert time.monotonic() < deadline and proc.poll() is None, seen[-2000:]
             seen += proc.stderr.read(1)
         proc.send_signal(signal.SIGINT)
@@ -181,7 +184,7 @@ def test_interrupted_recording_keeps_finished_episodes(workdir):
             proc.kill()
     assert proc.returncode == record_cli.INTERRUPTED_EXIT_CODE, stderr[-3000:]
     result = _last_json(stdout)
-    assert result["interrupted"] is True and 1 <= result["episodes_recorded"] < 4
+    assert result["interrupted"] is True and 1 <= result["episodes_recorded"] < n_episodes
     ds = LeRobotDataset("local/hclm_int", root=root)
     assert ds.num_episodes == result["episodes_recorded"] and len(ds) == result["frames"]
 
