@@ -170,6 +170,9 @@ def test_interrupted_recording_keeps_finished_episodes(workdir):
     proc = subprocess.Popen(
         [str(BIN / "hclm-record"), *_record_args(root, "local/hclm_int", n_episodes)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=workdir, env=ENV, bufsize=1,
+        # A shell's background job starts with SIGINT ignored, and Python then keeps it ignored:
+        # give the recorder the default disposition, as an interactive Ctrl+C would find it.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )  # fmt: skip
     seen = ""
     deadline = time.monotonic() + 240
