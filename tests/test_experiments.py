@@ -83,3 +83,13 @@ def test_latency_quick(table1_quick, tmp_path):
     assert [r["latency_steps"] for r in res["rows"]] == [0, 8]
     assert all(r["trials"] == 1 for r in res["rows"])
     assert (tmp_path / "latency.png").stat().st_size > 1000
+
+
+@pytest.mark.parametrize("latencies, message", [("0,abc", "comma-separated numbers"), ("0,-5", "finite and >= 0")])
+def test_latency_rejects_bad_latencies(latencies, message, tmp_path):
+    out = subprocess.run(
+        [sys.executable, "-m", "hclm_lerobot.scripts.experiment", "latency", "--policy", str(tmp_path),
+         "--latencies", latencies, "--output-dir", str(tmp_path)],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert out.returncode != 0 and message in out.stderr

@@ -110,6 +110,11 @@ class PolicyFrame:
         """The conversion in use: the episode's canonical frame for BW, the identity for W."""
         return self._canonical if self.frame is Frame.BW else CanonicalFrame.identity()
 
+    @property
+    def _sign_reference(self) -> np.ndarray:
+        """The EE quaternions new ones are sign-aligned with: the latest state, else the references."""
+        return EE_SIGN_REFERENCE if self._last_quat is None else self._last_quat
+
     def begin_episode(self, canonical: CanonicalFrame) -> None:
         """Start an episode whose canonical frame is ``canonical`` (``Session.canonical``)."""
         self._canonical = canonical
@@ -123,7 +128,7 @@ class PolicyFrame:
         Advances the sign memory: the returned quaternions are continuous with the previous call's.
         """
         pos, quat = self.transform.to_canonical(ee_pos, ee_quat)
-        quat = align_quat_signs(quat, EE_SIGN_REFERENCE if self._last_quat is None else self._last_quat)
+        quat = align_quat_signs(quat, self._sign_reference)
         self._last_quat = quat
         return pack_state(pos, quat, np.asarray(gripper, dtype=np.float64))
 
@@ -163,8 +168,7 @@ class PolicyFrame:
     def world_to_action(self, pos: np.ndarray, quat: np.ndarray, gripper: np.ndarray) -> np.ndarray:
         """World targets -> a (16,) action in the policy frame, signs aligned with the latest state."""
         p, q = self.transform.to_canonical(pos, quat)
-        ref = EE_SIGN_REFERENCE if self._last_quat is None else self._last_quat
-        return pack_state(p, align_quat_signs(q, ref), np.asarray(gripper, dtype=np.float64))
+        return pack_state(p, align_quat_signs(q, self._sign_reference), np.asarray(gripper, dtype=np.float64))
 
     def world_to_action_keep_sign(self, pos: np.ndarray, quat: np.ndarray, gripper: np.ndarray) -> np.ndarray:
         """World targets -> a (16,) action in the policy frame, each quaternion keeping its sign.

@@ -454,7 +454,12 @@ def run_latency(args) -> dict:
 
     if args.policy is None:
         raise SystemExit("hclm-experiment latency: --policy CHECKPOINT is required")
-    latencies = [float(x) for x in args.latencies.split(",")]
+    try:
+        latencies = [float(x) for x in args.latencies.split(",")]
+    except ValueError:
+        raise SystemExit(f"hclm-experiment latency: --latencies must be comma-separated numbers [ms], got {args.latencies!r}") from None
+    if not all(np.isfinite(x) and x >= 0 for x in latencies):
+        raise SystemExit(f"hclm-experiment latency: latencies must be finite and >= 0 ms, got {latencies}")
     if args.quick:
         latencies = latencies[:1] + latencies[-1:] if len(latencies) > 1 else latencies
 
