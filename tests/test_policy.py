@@ -218,6 +218,8 @@ def test_registered_and_found_by_naming_convention():
         {"down_dims": (60, 128)},  # not divisible by n_groups
         {"pretrained_backbone_weights": "ResNet18_Weights.IMAGENET1K_V1"},  # with GroupNorm
         {"prediction_type": "velocity"},
+        {"relative_position_scale_m": 0.0},
+        {"relative_position_scale_m": float("nan")},
     ],
 )
 def test_invalid_config_raises(kwargs):
@@ -351,6 +353,54 @@ def test_save_and_load_give_identical_actions(meta, batch, tmp_path):
         p.reset()
         outputs.append(po(p.select_action(pr(dict(obs)), noise=noise.clone())))
     torch.testing.assert_close(outputs[0], outputs[1], atol=0, rtol=0)
+
+
+# --- Residual (relative) position targets ----------------------------------------------------------
+@pytest.mark.parametrize("frame", ["BW", "W"])
+def test_relative_target_is_metric_offset_from_current_ee_position(meta, batch, frame):
+    """The U-Net's position target is (p_action - p_now) / scale in metres, checked against the raw
+    dataset values (world copies for "W"); to_absolute inverts it exactly."""
+    cfg, policy, pre, _ = _policy_and_processors(meta, use_images=False, frame=frame)
+    processed = pre(dict(batch))
+    model = policy.diffusion
+    target = model.to_relative(processed[schema.ACTION], processed[schema.OBS_STATE])
+
+    state_key = schema.OBS_STATE if frame == "BW" else schema.OBS_STATE_WORLD
+    raw_state = batch[state_key][:, -1].double().numpy()
+    raw_action = batch[schema.ACTION].double()
+    if frame == "W":  # the world chunk, composed independently of the model
+        from hclm_lerobot.policies.hclm_diffusion.processor_hclm_diffusion import bw_chunk_to_world
+
+        raw_action = bw_chunk_to_world(
+            raw_action, batch[schema.OBS_STATE].double(), batch[schema.OBS_STATE_WORLD].double(),
+            batch[schema.OBS_T_WORLD_REF].double(),
+        )
+    raw_action = raw_action.numpy()
+    for sl in schema.POS_SLICES:
+        expected = (raw_action[..., sl] - raw_state[:, None, sl]) / cfg.relative_position_scale_m
+        np.testing.assert_allclose(target[..., sl].double().numpy(), expected, atol=2e-5)
+    others = [i for i in range(16) if not any(sl.start <= i < sl.stop for sl in schema.POS_SLICES)]
+    torch.testing.assert_close(target[..., others], processed[schema.ACTION][..., others])
+    torch.testing.assert_close(model.to_absolute(target, processed[schema.OBS_STATE]), processed[schema.ACTION],
+                               atol=1e-5, rtol=0)
+
+
+def test_relative_policy_without_statistics_refuses_to_act(meta, batch):
+    """Built without dataset statistics (and not loaded from a checkpoint): a clear ConfigError."""
+    cfg = HCLMDiffusionConfig(**{**TINY, "use_images": False})
+    make_policy(cfg, ds_meta=meta)  # fills the features
+    bare = HCLMDiffusionPolicy(cfg)
+    _, _, pre, _ = _policy_and_processors(meta, use_images=False)
+    with pytest.raises(ConfigError, match="position statistics"):
+        bare.reset()
+        bare.select_action(pre(_current_observation(batch, 0)))
+
+
+def test_absolute_parametrisation_still_available(meta, batch):
+    cfg, policy, pre, post = _policy_and_processors(meta, use_images=False, relative_actions=False)
+    assert np.all(np.isfinite(_train(policy, pre, batch, steps=2)))
+    policy.reset()
+    _assert_valid_actions(post(policy.select_action(pre(_current_observation(batch, 0)))))
 
 
 # --- The real CLI ----------------------------------------------------------------------------------

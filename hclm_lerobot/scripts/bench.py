@@ -196,7 +196,8 @@ def bench_policy(n_chunks: int) -> dict:
     }
     cfg.output_features = {schema.ACTION: PolicyFeature(FeatureType.ACTION, (schema.STATE_DIM,))}
     torch.manual_seed(0)
-    policy = HCLMDiffusionPolicy(cfg).eval()
+    unit = {"min": -torch.ones(schema.STATE_DIM), "max": torch.ones(schema.STATE_DIM)}  # normalised = metric
+    policy = HCLMDiffusionPolicy(cfg, dataset_stats={schema.OBS_STATE: unit, schema.ACTION: unit}).eval()
     # The model sees normalised tensors (the preprocessor's job): synthetic ones of the right shapes,
     # with the n_obs_steps history axis the online queues would stack (B=1, n_obs, ...).
     gen = torch.Generator().manual_seed(0)

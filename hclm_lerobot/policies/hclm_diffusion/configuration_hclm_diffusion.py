@@ -32,7 +32,9 @@ class HCLMDiffusionConfig(DiffusionConfig):
     Inputs: ``observation.state`` (16: per robot EE pos [m], quat (w, x, y, z), gripper), the two
     wrist images (unless ``use_images=False``) and, if the dataset has one,
     ``observation.environment_state``. Output: ``action`` (16, same layout: absolute EE targets and
-    gripper commands), all in ``frame`` ("BW": canonical, relative to robot 1's base at the episode
+    gripper commands; with ``relative_actions`` the network denoises the position part as a
+    residual from the current EE position, see ``HCLMDiffusionModel``), all in ``frame`` ("BW":
+    canonical, relative to robot 1's base at the episode
     start; "W": world). Any other dataset feature (the other frame's copies, base poses,
     ``T_world_ref``) is dropped from ``input_features`` by :meth:`validate_features`.
 
@@ -69,6 +71,11 @@ class HCLMDiffusionConfig(DiffusionConfig):
 
     # HCLM.
     frame: str = "BW"
+    # Residual position targets: the network denoises dp = (p_target - p_now) / relative_position_scale_m
+    # for both EE positions (p_now: the last observed EE position), and the model adds p_now back, so
+    # the action it returns stays the absolute target. With clip_sample, |dp| <= the scale per axis.
+    relative_actions: bool = True
+    relative_position_scale_m: float = 0.2  # carrying: |dp| <= 0.18 m over a chunk (99.9 %: 0.17)
     use_images: bool = True
     binarize_gripper: bool = True
     gripper_threshold: float = 0.5
@@ -77,6 +84,8 @@ class HCLMDiffusionConfig(DiffusionConfig):
         self.frame = Frame.parse(self.frame).name  # "BW" | "W"; ConfigError for anything else
         if not 0.0 < self.gripper_threshold < 1.0:
             raise ConfigError(f"{self.gripper_threshold=} must lie in (0, 1): 0 is open, 1 is closed.")
+        if not (self.relative_position_scale_m > 0.0 and self.relative_position_scale_m < float("inf")):
+            raise ConfigError(f"{self.relative_position_scale_m=} must be a positive length [m].")
         if self.n_obs_steps < 1:
             raise ConfigError(f"{self.n_obs_steps=} must be >= 1.")
         if self.n_action_steps < 1:

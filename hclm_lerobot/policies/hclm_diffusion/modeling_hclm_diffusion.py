@@ -1,24 +1,145 @@
 """The HCLM joint diffusion policy: LeRobot's Diffusion Policy on the dual-robot layout.
 
-The network is LeRobot's ``DiffusionPolicy`` unchanged (a 1-D conditional U-Net denoising a chunk
-of ``horizon`` 16-float actions, conditioned on ``n_obs_steps`` of state, wrist-camera features and
-environment state). What is HCLM-specific lives in the config (sizes, frame, which inputs) and in
-the processors: the model works in normalised units, so projecting its output onto valid poses
-(unit quaternions, ``w >= 0``) and binary grippers happens in the postprocessor, after
-unnormalisation (``processor_hclm_diffusion``). Always run ``select_action`` between the
-preprocessor and postprocessor made by ``make_pre_post_processors``; the raw output of
-``select_action`` is a normalised action.
+The network is LeRobot's ``DiffusionPolicy`` (a 1-D conditional U-Net denoising a chunk of
+``horizon`` 16-float actions, conditioned on ``n_obs_steps`` of state, wrist-camera features and
+environment state). What is HCLM-specific lives in the config (sizes, frame, which inputs), in the
+processors (frame selection, unit quaternions, binary grippers; ``processor_hclm_diffusion``) and,
+with ``config.relative_actions``, in :class:`HCLMDiffusionModel`: the U-Net denoises both EE
+positions as residuals from the current EE positions, and the model adds them back, so
+``select_action`` / ``predict_action_chunk`` keep returning (normalised) absolute targets and every
+caller — ``lerobot-eval``'s per-step queue included — sees the same action space as the dataset.
+Always run the model between the preprocessor and postprocessor made by
+``make_pre_post_processors``; its raw output is a normalised action.
 """
 
 from __future__ import annotations
 
-from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
+from typing import Any
 
-from hclm_lerobot.errors import ConfigError
+import torch
+from torch import Tensor
+
+from lerobot.configs import NormalizationMode
+from lerobot.policies.diffusion.modeling_diffusion import DiffusionModel, DiffusionPolicy
+
+from hclm_lerobot.datasets.schema import ACTION, OBS_STATE, POS_SLICES
+from hclm_lerobot.errors import ConfigError, DatasetError
 
 from .configuration_hclm_diffusion import HCLMDiffusionConfig
 
-__all__ = ["HCLMDiffusionPolicy"]
+__all__ = ["HCLMDiffusionModel", "HCLMDiffusionPolicy", "position_affine"]
+
+# The 6 position entries of a 16-float state/action: robot 1 xyz, robot 2 xyz.
+POSITION_INDICES: tuple[int, ...] = tuple(i for sl in POS_SLICES for i in range(sl.start, sl.stop))
+_EPS = 1e-8  # LeRobot's normaliser epsilon
+
+
+def position_affine(stats: dict[str, Any], mode: NormalizationMode | str) -> tuple[Tensor, Tensor]:
+    """``(offset, scale)`` of the position entries such that ``x = offset + scale * x_normalised``.
+
+    The inverse of LeRobot's normaliser (``lerobot.processor.normalize_processor``) restricted to
+    the 6 position entries: MIN_MAX ``x_n = 2 (x - min) / (max - min) - 1`` gives
+    ``offset = (max + min) / 2``, ``scale = (max - min) / 2`` (``max - min`` replaced by 1e-8 where
+    it is 0); MEAN_STD ``x_n = (x - mean) / (std + 1e-8)`` gives ``offset = mean``,
+    ``scale = std + 1e-8``; IDENTITY gives ``(0, 1)``.
+
+    Raises:
+        ConfigError: another normalisation mode.
+        DatasetError: the statistics lack the entries the mode needs, or have the wrong length.
+    """
+    mode = NormalizationMode(mode)
+    idx = list(POSITION_INDICES)
+
+    def get(key: str) -> Tensor:
+        if key not in stats:
+            raise DatasetError(f"relative actions with {mode.value} normalisation need the '{key}' statistic.")
+        value = torch.as_tensor(stats[key], dtype=torch.float32).reshape(-1)
+        if value.numel() <= max(idx):
+            raise DatasetError(f"the '{key}' statistic has {value.numel()} entries; a dual-robot state has 16.")
+        return value[idx]
+
+    if mode is NormalizationMode.IDENTITY:
+        return torch.zeros(len(idx)), torch.ones(len(idx))
+    if mode is NormalizationMode.MIN_MAX:
+        lo, hi = get("min"), get("max")
+        denom = torch.where(hi - lo == 0, torch.full_like(hi, _EPS), hi - lo)
+        return lo + denom / 2, denom / 2
+    if mode is NormalizationMode.MEAN_STD:
+        return get("mean"), get("std") + _EPS
+    raise ConfigError(f"relative actions support MIN_MAX, MEAN_STD and IDENTITY normalisation, not {mode.value}.")
+
+
+class HCLMDiffusionModel(DiffusionModel):
+    """LeRobot's ``DiffusionModel`` whose U-Net sees EE positions as residuals from "now".
+
+    With ``p_now`` the last observed EE position of a robot (``observation.state[:, -1]``) and
+    ``s = config.relative_position_scale_m``, every position entry of the action chunk is replaced
+    in the diffusion target by ``dp = (p - p_now) / s``; quaternions and grippers stay as they are
+    (normalised absolute values). :meth:`generate_actions` inverts it, ``p = p_now + s * dp``, and
+    re-normalises, so the chunk it returns is the same normalised absolute action as without
+    residuals. Normalised <-> metric uses the dataset statistics of state and action (buffers,
+    saved with the weights; :func:`position_affine`).
+
+    Why: min-max normalisation over a whole task squeezes a centimetre into 0.01 of the [-1, 1]
+    range (the carry spans 1.4 m); the residual over one 0.8 s chunk spans a few tens of
+    centimetres, so the same network error costs several times less, and the target is anchored
+    on where the arm actually is.
+    """
+
+    def __init__(self, config: HCLMDiffusionConfig):
+        super().__init__(config)
+        n = len(POSITION_INDICES)
+        self.register_buffer("position_index", torch.tensor(POSITION_INDICES), persistent=False)
+        for name in ("state_pos_offset", "state_pos_scale", "action_pos_offset", "action_pos_scale"):
+            self.register_buffer(name, torch.full((n,), float("nan")))
+
+    def set_position_stats(self, stats: dict[str, dict[str, Any]]) -> None:
+        """Store the position statistics of ``observation.state`` and ``action`` (policy frame)."""
+        mapping = self.config.normalization_mapping
+        for key, feature_type, prefix in ((OBS_STATE, "STATE", "state"), (ACTION, "ACTION", "action")):
+            if key not in stats:
+                raise DatasetError(f"relative actions need the dataset statistics of '{key}'.")
+            offset, scale = position_affine(stats[key], mapping[feature_type])
+            getattr(self, f"{prefix}_pos_offset").copy_(offset)
+            getattr(self, f"{prefix}_pos_scale").copy_(scale)
+
+    def _check_stats(self) -> None:
+        if not all(torch.isfinite(b).all() for b in (self.state_pos_offset, self.action_pos_scale)):
+            raise ConfigError(
+                "relative actions need the dataset's position statistics: build the policy with "
+                "dataset_stats (make_policy does) or load a checkpoint that saved them."
+            )
+
+    def _now(self, state_n: Tensor) -> Tensor:
+        """Metric EE positions ``(B, 6)`` at the last observation step of ``(B, T, 16)``."""
+        return self.state_pos_offset + self.state_pos_scale * state_n[:, -1, self.position_index]
+
+    def to_relative(self, action_n: Tensor, state_n: Tensor) -> Tensor:
+        """Normalised absolute chunk ``(B, H, 16)`` -> the U-Net's target (positions as ``dp``)."""
+        self._check_stats()
+        p = self.action_pos_offset + self.action_pos_scale * action_n[..., self.position_index]
+        out = action_n.clone()
+        out[..., self.position_index] = (p - self._now(state_n)[:, None]) / self.config.relative_position_scale_m
+        return out
+
+    def to_absolute(self, chunk: Tensor, state_n: Tensor) -> Tensor:
+        """Inverse of :meth:`to_relative`: U-Net output ``(B, H, 16)`` -> normalised absolute chunk."""
+        self._check_stats()
+        p = self._now(state_n)[:, None] + self.config.relative_position_scale_m * chunk[..., self.position_index]
+        out = chunk.clone()
+        out[..., self.position_index] = (p - self.action_pos_offset) / self.action_pos_scale
+        return out
+
+    def compute_loss(self, batch: dict[str, Tensor]) -> Tensor:
+        if self.config.relative_actions:
+            batch = {**batch, ACTION: self.to_relative(batch[ACTION], batch[OBS_STATE])}
+        return super().compute_loss(batch)
+
+    def generate_actions(self, batch: dict[str, Tensor], noise: Tensor | None = None) -> Tensor:
+        actions = super().generate_actions(batch, noise=noise)
+        if self.config.relative_actions:
+            actions = self.to_absolute(actions, batch[OBS_STATE])
+        return actions
 
 
 class HCLMDiffusionPolicy(DiffusionPolicy):
@@ -27,15 +148,23 @@ class HCLMDiffusionPolicy(DiffusionPolicy):
     config_class = HCLMDiffusionConfig
     name = "hclm_diffusion"
 
-    def __init__(self, config: HCLMDiffusionConfig, **kwargs):
+    def __init__(self, config: HCLMDiffusionConfig, dataset_stats: dict[str, dict[str, Any]] | None = None, **kwargs):
         """
         Args:
             config: the policy config with ``input_features``/``output_features`` set.
-            **kwargs: passed on by ``make_policy`` (``dataset_stats``, ``dataset_meta``); unused, as
-                normalisation lives in the processors.
+            dataset_stats: ``dataset.meta.stats`` (``make_policy`` passes them). With
+                ``config.relative_actions`` the position statistics of state and action (of
+                ``config.frame``) are kept in the model; when loading a checkpoint they come from
+                its weights instead. Normalisation itself lives in the processors.
+            **kwargs: the rest of what ``make_policy`` passes (``dataset_meta``); unused.
         """
         if not isinstance(config, HCLMDiffusionConfig):
             raise ConfigError(
                 f"{type(self).__name__} needs an HCLMDiffusionConfig, got {type(config).__name__}."
             )
         super().__init__(config, **kwargs)
+        self.diffusion = HCLMDiffusionModel(config)
+        if config.relative_actions and dataset_stats is not None:
+            from .processor_hclm_diffusion import frame_dataset_stats
+
+            self.diffusion.set_position_stats(frame_dataset_stats(config, dataset_stats))
