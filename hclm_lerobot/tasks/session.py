@@ -4,6 +4,12 @@ This is the contract the LeRobot robot, teleoperator and env plugins stand on. E
 is world-frame; :attr:`Session.canonical` (``T_ref = T_wb1(0)``) maps to the policy's frame.
 
 One :meth:`Session.step` is one policy period (50 ms = 5 WBC ticks = 50 physics steps).
+
+Success. A scenario's success test (object at its goal, held or released as the task wants) is
+gated: an episode driven by the scripted expert (:meth:`Session.expert_action` called) succeeds
+once the expert's schedule has finished with the test true, as recorded demonstrations end; an
+episode driven by anyone else (a policy) succeeds once the test has held for
+``POLICY_SUCCESS_HOLD_S`` without a break, so passing through the goal is not enough.
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ from hclm_lerobot.wbc.controller import EETargets, TickInfo, WBCConfig, WholeBod
 from hclm_lerobot.wbc.locomotion import LocomotionMode
 
 LEGGED_EXPERT_TIME_SCALE = 1.4
+POLICY_SUCCESS_HOLD_S = 1.0  # a non-expert episode succeeds once the success test held this long [s]
 
 
 @dataclass(frozen=True)
@@ -126,6 +133,8 @@ class Session:
             self.controller.tick()
         self.controller.reset()
         self.expert = self.scenario.make_expert(self.layout, time_scale=self.expert_time_scale)
+        self.expert_driven = False  # set by expert_action(); selects the success gate (module doc)
+        self._success_since_s: float | None = None
         self.time_s = 0.0
         self.outcome = Outcome(False, False, None)
         self.last_gripper = np.zeros(2)
@@ -158,6 +167,7 @@ class Session:
         """The scripted expert's next world-frame waypoint (advances the expert)."""
         if self.expert is None:
             raise ConfigError("call reset() before expert_action()")
+        self.expert_driven = True
         ctx = self.scenario.context(self.scene, self.layout, self.time_s)
         pos, quat, grip, _shared = self.expert.act(ctx)
         return EETargets(pos, quat, grip)
@@ -184,10 +194,24 @@ class Session:
         self.time_s += self.controller.config.waypoint_dt_s
         for p in self.perturbations:
             p.on_step(self)
-        self.outcome = self.scenario.evaluate(
-            self.scene, self.layout, self.time_s, self.expert is not None and self.expert.finished, self.time_limit_s
-        )
+        self.outcome = self._evaluate()
         return applied
+
+    def _evaluate(self) -> Outcome:
+        """The episode's outcome after a step, with the success gate of the module docstring."""
+        if self.expert_driven:
+            return self.scenario.evaluate(self.scene, self.layout, self.time_s, self.expert.finished, self.time_limit_s)
+        outcome = self.scenario.evaluate(self.scene, self.layout, self.time_s, True, self.time_limit_s)
+        if not outcome.success:
+            self._success_since_s = None
+            return outcome
+        if self._success_since_s is None:
+            self._success_since_s = self.time_s
+        if self.time_s - self._success_since_s >= POLICY_SUCCESS_HOLD_S - 1e-9:
+            return outcome
+        if self.time_s >= self.time_limit_s:
+            return Outcome(True, False, "timeout")
+        return Outcome(False, False, None)
 
     def _infer_shared(self, applied: EETargets) -> str | None:
         if not np.all(applied.gripper > 0.5):
