@@ -385,6 +385,27 @@ def test_relative_target_is_metric_offset_from_current_ee_position(meta, batch, 
                                atol=1e-5, rtol=0)
 
 
+@pytest.mark.parametrize("frame", ["BW", "W"])
+def test_object_relative_features_are_metric_prop_minus_ee(meta, batch, frame):
+    """(p_prop - p_ee) / scale for both robots and every prop, from the raw dataset values."""
+    cfg, policy, pre, _ = _policy_and_processors(meta, use_images=False, frame=frame)
+    model = policy.diffusion
+    assert model.n_props >= 1
+    processed = pre(dict(batch))
+    rel = model.object_relative(processed[schema.OBS_STATE], processed[schema.OBS_ENV_STATE])
+    world = frame == "W"
+    state = batch[schema.OBS_STATE_WORLD if world else schema.OBS_STATE].double().numpy()
+    env = batch[schema.OBS_ENV_STATE_WORLD if world else schema.OBS_ENV_STATE].double().numpy()
+    expected = []
+    for sl in schema.POS_SLICES:
+        for k in range(model.n_props):
+            expected.append((env[..., 7 * k : 7 * k + 3] - state[..., sl]) / cfg.relative_position_scale_m)
+    np.testing.assert_allclose(rel.double().numpy(), np.concatenate(expected, axis=-1), atol=2e-5)
+    # ... and they reach the U-Net: its conditioning is wider by 2 * n_props * 3 per step.
+    base = schema.STATE_DIM + env.shape[-1]
+    assert model.unet.mid_modules[0].cond_encoder[-1].in_features == (base + 6 * model.n_props) * cfg.n_obs_steps + cfg.diffusion_step_embed_dim
+
+
 def test_relative_policy_without_statistics_refuses_to_act(meta, batch):
     """Built without dataset statistics (and not loaded from a checkpoint): a clear ConfigError."""
     cfg = HCLMDiffusionConfig(**{**TINY, "use_images": False})

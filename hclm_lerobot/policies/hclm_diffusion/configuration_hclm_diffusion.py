@@ -75,6 +75,9 @@ class HCLMDiffusionConfig(DiffusionConfig):
     # for both EE positions (p_now: the last observed EE position), and the model adds p_now back, so
     # the action it returns stays the absolute target. With clip_sample, |dp| <= the scale per axis.
     relative_actions: bool = True
+    # With an environment state: also condition on every prop's position relative to every EE,
+    # (p_prop - p_ee) / relative_position_scale_m (HCLMDiffusionModel).
+    object_relative_features: bool = True
     relative_position_scale_m: float = 0.2  # carrying: |dp| <= 0.18 m over a chunk (99.9 %: 0.17)
     use_images: bool = True
     binarize_gripper: bool = True

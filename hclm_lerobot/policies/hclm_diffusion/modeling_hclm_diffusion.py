@@ -20,9 +20,9 @@ import torch
 from torch import Tensor
 
 from lerobot.configs import NormalizationMode
-from lerobot.policies.diffusion.modeling_diffusion import DiffusionModel, DiffusionPolicy
+from lerobot.policies.diffusion.modeling_diffusion import DiffusionConditionalUnet1d, DiffusionModel, DiffusionPolicy
 
-from hclm_lerobot.datasets.schema import ACTION, OBS_STATE, POS_SLICES
+from hclm_lerobot.datasets.schema import ACTION, OBS_ENV_STATE, OBS_STATE, POS_SLICES
 from hclm_lerobot.errors import ConfigError, DatasetError
 
 from .configuration_hclm_diffusion import HCLMDiffusionConfig
@@ -31,14 +31,17 @@ __all__ = ["HCLMDiffusionModel", "HCLMDiffusionPolicy", "position_affine"]
 
 # The 6 position entries of a 16-float state/action: robot 1 xyz, robot 2 xyz.
 POSITION_INDICES: tuple[int, ...] = tuple(i for sl in POS_SLICES for i in range(sl.start, sl.stop))
+PROP_POSE_DIM = 7  # observation.environment_state: per prop position (3) + quaternion (4)
 _EPS = 1e-8  # LeRobot's normaliser epsilon
 
 
-def position_affine(stats: dict[str, Any], mode: NormalizationMode | str) -> tuple[Tensor, Tensor]:
-    """``(offset, scale)`` of the position entries such that ``x = offset + scale * x_normalised``.
+def position_affine(
+    stats: dict[str, Any] | None, mode: NormalizationMode | str, indices: tuple[int, ...] = POSITION_INDICES
+) -> tuple[Tensor, Tensor]:
+    """``(offset, scale)`` of the entries ``indices`` such that ``x = offset + scale * x_normalised``.
 
     The inverse of LeRobot's normaliser (``lerobot.processor.normalize_processor``) restricted to
-    the 6 position entries: MIN_MAX ``x_n = 2 (x - min) / (max - min) - 1`` gives
+    those entries (by default the 6 EE positions of a state/action): MIN_MAX ``x_n = 2 (x - min) / (max - min) - 1`` gives
     ``offset = (max + min) / 2``, ``scale = (max - min) / 2`` (``max - min`` replaced by 1e-8 where
     it is 0); MEAN_STD ``x_n = (x - mean) / (std + 1e-8)`` gives ``offset = mean``,
     ``scale = std + 1e-8``; IDENTITY gives ``(0, 1)``.
@@ -48,14 +51,14 @@ def position_affine(stats: dict[str, Any], mode: NormalizationMode | str) -> tup
         DatasetError: the statistics lack the entries the mode needs, or have the wrong length.
     """
     mode = NormalizationMode(mode)
-    idx = list(POSITION_INDICES)
+    idx = list(indices)
 
     def get(key: str) -> Tensor:
-        if key not in stats:
+        if stats is None or key not in stats:
             raise DatasetError(f"relative actions with {mode.value} normalisation need the '{key}' statistic.")
         value = torch.as_tensor(stats[key], dtype=torch.float32).reshape(-1)
         if value.numel() <= max(idx):
-            raise DatasetError(f"the '{key}' statistic has {value.numel()} entries; a dual-robot state has 16.")
+            raise DatasetError(f"the '{key}' statistic has {value.numel()} entries; expected more than {max(idx)}.")
         return value[idx]
 
     if mode is NormalizationMode.IDENTITY:
@@ -80,6 +83,12 @@ class HCLMDiffusionModel(DiffusionModel):
     residuals. Normalised <-> metric uses the dataset statistics of state and action (buffers,
     saved with the weights; :func:`position_affine`).
 
+    With ``config.object_relative_features`` and an environment state (7 floats per prop: position,
+    quaternion), the U-Net's conditioning also gets, per observation step, every prop's position
+    relative to every EE, ``(p_prop_k - p_ee_i) / s``: where the rod is *from the gripper* is what
+    a reach needs, and the network then does not have to form that difference from two inputs
+    on different scales.
+
     Why: min-max normalisation over a whole task squeezes a centimetre into 0.01 of the [-1, 1]
     range (the carry spans 1.4 m); the residual over one 0.8 s chunk spans a few tens of
     centimetres, so the same network error costs several times less, and the target is anchored
@@ -92,9 +101,29 @@ class HCLMDiffusionModel(DiffusionModel):
         self.register_buffer("position_index", torch.tensor(POSITION_INDICES), persistent=False)
         for name in ("state_pos_offset", "state_pos_scale", "action_pos_offset", "action_pos_scale"):
             self.register_buffer(name, torch.full((n,), float("nan")))
+        env = config.env_state_feature
+        self.n_props = 0
+        if config.object_relative_features and env is not None:
+            if env.shape[0] % PROP_POSE_DIM:
+                raise ConfigError(
+                    f"object_relative_features reads '{OBS_ENV_STATE}' as {PROP_POSE_DIM} floats per prop "
+                    f"(pos, quat); its length {env.shape[0]} is not a multiple."
+                )
+            self.n_props = env.shape[0] // PROP_POSE_DIM
+            prop_index = tuple(PROP_POSE_DIM * k + j for k in range(self.n_props) for j in range(3))
+            self.register_buffer("prop_index", torch.tensor(prop_index), persistent=False)
+            for name in ("env_pos_offset", "env_pos_scale"):
+                self.register_buffer(name, torch.full((len(prop_index),), float("nan")))
+            # The U-Net's conditioning grows by (prop - EE) / s for every robot and prop, per step.
+            dim = config.robot_state_feature.shape[0] + env.shape[0] + len(POSITION_INDICES) * self.n_props
+            if config.image_features:
+                enc = self.rgb_encoder[0] if config.use_separate_rgb_encoder_per_camera else self.rgb_encoder
+                dim += enc.feature_dim * len(config.image_features)
+            self.unet = DiffusionConditionalUnet1d(config, global_cond_dim=dim * config.n_obs_steps)
 
     def set_position_stats(self, stats: dict[str, dict[str, Any]]) -> None:
-        """Store the position statistics of ``observation.state`` and ``action`` (policy frame)."""
+        """Store the position statistics of ``observation.state``, ``action`` and (with object-relative
+        features) ``observation.environment_state``, all of the policy's frame."""
         mapping = self.config.normalization_mapping
         for key, feature_type, prefix in ((OBS_STATE, "STATE", "state"), (ACTION, "ACTION", "action")):
             if key not in stats:
@@ -102,9 +131,15 @@ class HCLMDiffusionModel(DiffusionModel):
             offset, scale = position_affine(stats[key], mapping[feature_type])
             getattr(self, f"{prefix}_pos_offset").copy_(offset)
             getattr(self, f"{prefix}_pos_scale").copy_(scale)
+        if self.n_props:
+            mode = mapping.get("ENV", NormalizationMode.IDENTITY)
+            offset, scale = position_affine(stats.get(OBS_ENV_STATE), mode, tuple(self.prop_index.tolist()))
+            self.env_pos_offset.copy_(offset)
+            self.env_pos_scale.copy_(scale)
 
     def _check_stats(self) -> None:
-        if not all(torch.isfinite(b).all() for b in (self.state_pos_offset, self.action_pos_scale)):
+        buffers = [self.state_pos_offset, self.action_pos_scale] + ([self.env_pos_offset] if self.n_props else [])
+        if not all(torch.isfinite(b).all() for b in buffers):
             raise ConfigError(
                 "relative actions need the dataset's position statistics: build the policy with "
                 "dataset_stats (make_policy does) or load a checkpoint that saved them."
@@ -129,6 +164,22 @@ class HCLMDiffusionModel(DiffusionModel):
         out = chunk.clone()
         out[..., self.position_index] = (p - self.action_pos_offset) / self.action_pos_scale
         return out
+
+    def object_relative(self, state_n: Tensor, env_n: Tensor) -> Tensor:
+        """``(p_prop_k - p_ee_i) / s`` [-] for every robot i and prop k: ``(B, T, 2 * n_props * 3)``."""
+        self._check_stats()
+        B, T = state_n.shape[:2]
+        ee = (self.state_pos_offset + self.state_pos_scale * state_n[..., self.position_index]).reshape(B, T, -1, 1, 3)
+        props = (self.env_pos_offset + self.env_pos_scale * env_n[..., self.prop_index]).reshape(B, T, 1, -1, 3)
+        return ((props - ee) / self.config.relative_position_scale_m).reshape(B, T, -1)
+
+    def _prepare_global_conditioning(self, batch: dict[str, Tensor]) -> Tensor:
+        cond = super()._prepare_global_conditioning(batch)
+        if not self.n_props:
+            return cond
+        B, T = batch[OBS_STATE].shape[:2]
+        rel = self.object_relative(batch[OBS_STATE], batch[OBS_ENV_STATE])
+        return torch.cat([cond.reshape(B, T, -1), rel], dim=-1).flatten(start_dim=1)
 
     def compute_loss(self, batch: dict[str, Tensor]) -> Tensor:
         if self.config.relative_actions:
@@ -164,7 +215,7 @@ class HCLMDiffusionPolicy(DiffusionPolicy):
             )
         super().__init__(config, **kwargs)
         self.diffusion = HCLMDiffusionModel(config)
-        if config.relative_actions and dataset_stats is not None:
+        if (config.relative_actions or self.diffusion.n_props) and dataset_stats is not None:
             from .processor_hclm_diffusion import frame_dataset_stats
 
             self.diffusion.set_position_stats(frame_dataset_stats(config, dataset_stats))
