@@ -74,6 +74,19 @@ def test_table1_quick(table1_quick):
 
 
 @pytest.mark.timeout(1500)
+def test_table1_rerun_reuses_data_and_policies(table1_quick):
+    """--reuse-data --reuse-policies evaluates the same checkpoints again without recording or training."""
+    first, out = table1_quick
+    ckpt = out / "policies" / "carrying_BW" / "checkpoints" / "last" / "pretrained_model" / "model.safetensors"
+    mtime = ckpt.stat().st_mtime_ns
+    res = _run(["table1", "--tasks", "carrying", "--locomotion", "ideal", "--reuse-data", "--reuse-policies"], out, timeout=1400)
+    assert ckpt.stat().st_mtime_ns == mtime
+    assert res["demos"] == first["demos"]
+    assert all(c["train_wall_s"] < 1.0 for c in res["cells"]), res["cells"]
+    assert len(res["cells"]) == 4
+
+
+@pytest.mark.timeout(1500)
 def test_latency_quick(table1_quick, tmp_path):
     """The latency sweep evaluates a checkpoint at the first and last latency and draws the curve."""
     _, out = table1_quick

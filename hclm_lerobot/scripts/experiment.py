@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -386,10 +387,7 @@ def run_compliance(args) -> dict:
 
 
 # ---------------------------------------------------------------------------------------- table1
-def _table1_frame(args, task: str, frame: str, root: Path) -> list[dict]:
-    """Train one policy in ``frame`` on ``root`` and evaluate it under both orientations."""
-    run_dir = args.output_dir / "policies" / f"{task}_{frame}"
-    t0 = time.perf_counter()
+def _train_table1_policy(args, task: str, frame: str, root: Path, run_dir: Path) -> None:
     _run_module("hclm_lerobot.scripts.train", [
         "--frame", frame, "--in-memory", f"--dataset.repo_id=local/hclm_{task}", f"--dataset.root={root}",
         f"--output_dir={run_dir}", f"--steps={args.train_steps}", f"--batch_size={args.batch_size}",
@@ -398,8 +396,21 @@ def _table1_frame(args, task: str, frame: str, root: Path) -> list[dict]:
         f"--policy.scheduler_warmup_steps={min(500, args.train_steps // 10)}",
         f"--policy.prediction_type={args.prediction_type}", f"--policy.optimizer_lr={args.lr}",
     ], threads=args.threads, parse_json=False)
-    train_s = time.perf_counter() - t0
+
+
+def _table1_frame(args, task: str, frame: str, root: Path) -> list[dict]:
+    """Train one policy in ``frame`` on ``root`` (or reuse it) and evaluate it under both orientations."""
+    run_dir = args.output_dir / "policies" / f"{task}_{frame}"
     ckpt = run_dir / "checkpoints" / "last" / "pretrained_model"
+    t0 = time.perf_counter()
+    if args.reuse_policies and (ckpt / "model.safetensors").is_file():
+        print(f"table1: reusing {ckpt}", file=sys.stderr)
+    else:
+        if run_dir.exists():  # this command's own output, from an earlier run: lerobot-train will not overwrite it
+            print(f"table1: replacing {run_dir}", file=sys.stderr)
+            shutil.rmtree(run_dir)
+        _train_table1_policy(args, task, frame, root, run_dir)
+    train_s = time.perf_counter() - t0
     cells = []
     for orientation in ("nominal", "arbitrary"):
         res = _run_module("hclm_lerobot.scripts.eval", [
@@ -555,6 +566,7 @@ def build_parser() -> argparse.ArgumentParser:
             s.add_argument("--threads", type=int, default=1, help="torch/OpenMP threads per process")
             s.add_argument("--trials", type=int, default=20)
             s.add_argument("--reuse-data", action="store_true", help="keep an already recorded dataset under OUTPUT_DIR/data")
+            s.add_argument("--reuse-policies", action="store_true", help="evaluate the checkpoints already under OUTPUT_DIR/policies instead of training")
             s.add_argument("--prediction-type", choices=("epsilon", "sample"), default="sample",
                            help="diffusion target; 'sample' learns much faster from few CPU steps")
     return p
