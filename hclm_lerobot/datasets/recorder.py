@@ -74,7 +74,7 @@ _POSE_FIELDS = ("x", "y", "z", "qw", "qx", "qy", "qz")
 
 
 def env_state_names(props: tuple[str, ...]) -> list[str]:
-    """Names of an environment state: ``{prop}.{x, y, z, qw, qx, qy, qz}`` per task prop."""
+    """Names of an environment state: ``{name}.{x, y, z, qw, qx, qy, qz}`` per prop or target pose."""
     return [f"{prop}.{f}" for prop in props for f in _POSE_FIELDS]
 
 
@@ -364,7 +364,7 @@ class Recorder:
             dataset = LeRobotDataset.create(
                 cfg.repo_id,
                 fps,
-                features=dataset_features(cfg, scenario.env_state_props),
+                features=dataset_features(cfg, scenario.env_state_entries),
                 root=cfg.root,
                 robot_type=robot.name,
                 use_videos=cfg.use_videos,

@@ -37,6 +37,9 @@ class CooperativeCarrying(Scenario):
     name = "carrying"
     arena = "warehouse"
     env_state_props = ("rod",)
+    # Where the rod must go: nothing in the rod's or the EEs' poses says it (a canonical frame
+    # follows robot 1's random start, so the goal moves by ~10 cm in it from episode to episode).
+    env_state_targets = ("goal",)
     time_limit_s = 40.0
 
     def sample_layout(self, rng: np.random.Generator, orientation: Orientation) -> Layout:

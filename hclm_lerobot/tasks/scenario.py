@@ -37,6 +37,9 @@ class Scenario(ABC):
     arena: str
     time_limit_s: float
     env_state_props: tuple[str, ...]
+    # Named layout targets (``Layout.targets``) appended to the environment state after the props,
+    # each as a pose: the point and the layout's heading (so both frames transform it like a prop).
+    env_state_targets: tuple[str, ...] = ()
 
     @abstractmethod
     def sample_layout(self, rng: np.random.Generator, orientation: Orientation) -> Layout: ...
@@ -55,8 +58,20 @@ class Scenario(ABC):
         return [CircleObstacle(np.array(xy_yaw[:2]), TABLE_KEEP_OUT_RADIUS_M) for xy_yaw in layout.tables.values()]
 
     @property
+    def env_state_entries(self) -> tuple[str, ...]:
+        """Names of the environment state's 7-float poses, in order: props, then targets."""
+        return (*self.env_state_props, *self.env_state_targets)
+
+    @property
     def env_state_dim(self) -> int:
-        return 7 * len(self.env_state_props)
+        return 7 * len(self.env_state_entries)
+
+    def env_state(self, scene: DualRobotScene, layout: Layout) -> np.ndarray:
+        """``(7 k,)`` world poses (pos, quat) of :attr:`env_state_entries`."""
+        poses = [np.concatenate(scene.prop_pose(p)) for p in self.env_state_props]
+        heading = layout.transform.quat(np.array([1.0, 0.0, 0.0, 0.0]))
+        poses += [np.concatenate([np.asarray(layout.targets[t], dtype=float), heading]) for t in self.env_state_targets]
+        return np.concatenate(poses)
 
     # -- shared mechanics ----------------------------------------------------------------------
     def apply_layout(self, scene: DualRobotScene, layout: Layout) -> None:

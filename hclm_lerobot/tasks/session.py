@@ -149,7 +149,7 @@ class Session:
         s = self.scene
         ee = [s.ee_pose(i) for i in range(2)]
         base = [s.base_pose(i) for i in range(2)]
-        env = np.concatenate([np.concatenate(s.prop_pose(p)) for p in self.scenario.env_state_props])
+        env = self.scenario.env_state(s, self.layout)
         render = self.config.render_cameras if render is None else render
         images = (s.render_wrist(0), s.render_wrist(1)) if render else None
         return Observation(
