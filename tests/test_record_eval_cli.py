@@ -244,6 +244,14 @@ def test_eval_rejects_bad_arguments(args, message, capsys):
     assert message in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("n", [0, 16])
+def test_eval_rejects_an_impossible_n_action_steps(checkpoint, capsys, n):
+    """T_a must lie in [1, horizon - n_obs_steps + 1]: a clear message, nothing run."""
+    with pytest.raises(SystemExit) as exc:
+        eval_cli.main(["--task", "handover_kitchen", "--policy", str(checkpoint), "--n-action-steps", str(n)])
+    assert exc.value.code == 2 and "n_action_steps" in capsys.readouterr().err
+
+
 def test_eval_rejects_a_frame_the_policy_was_not_trained_in(checkpoint, capsys):
     with pytest.raises(SystemExit) as exc:
         eval_cli.main(["--task", "handover_kitchen", "--policy", str(checkpoint), "--frame", "W"])

@@ -141,9 +141,12 @@ class AsyncChunkPolicy:
         path: checkpoint folder (see :func:`resolve_checkpoint`).
         latency_ms: artificial inference latency in simulated time [ms].
         device: torch device; None: the checkpoint's if available, else CPU.
+        n_action_steps: actions executed per chunk (T_a); None: the checkpoint's.
     """
 
-    def __init__(self, path: str | Path, latency_ms: float = 0.0, device: str | None = None) -> None:
+    def __init__(
+        self, path: str | Path, latency_ms: float = 0.0, device: str | None = None, n_action_steps: int | None = None
+    ) -> None:
         import torch
 
         import hclm_lerobot.policies  # noqa: F401  (registers hclm_diffusion and its processor steps)
@@ -159,6 +162,11 @@ class AsyncChunkPolicy:
         if device is None:
             device = config.device if config.device == "cpu" or torch.cuda.is_available() else "cpu"
         config.device = device
+        if n_action_steps is not None:  # an inference-time choice: replan more (or less) often
+            limit = config.horizon - config.n_obs_steps + 1
+            if isinstance(n_action_steps, bool) or not isinstance(n_action_steps, int) or not 1 <= n_action_steps <= limit:
+                raise ConfigError(f"{n_action_steps=} must be an integer in [1, horizon - n_obs_steps + 1 = {limit}].")
+            config.n_action_steps = n_action_steps
         self.policy = HCLMDiffusionPolicy.from_pretrained(self.path, config=config)
         self.policy.to(device).eval()
         self.pre, self.post = make_pre_post_processors(

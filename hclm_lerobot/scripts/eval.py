@@ -44,6 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--locomotion", choices=("legged", "ideal"), default="legged")
     p.add_argument("--latency-ms", type=float, default=0.0, help="artificial inference latency [ms, simulated time]")
+    p.add_argument("--n-action-steps", type=int, default=None, help="actions executed per chunk, T_a (default: the policy's)")
     p.add_argument("--max-steps", type=int, default=None, help="end each trial after this many 20 Hz steps (a failure: max_steps)")
     p.add_argument("--camera-size", type=int, default=None, help="wrist image size [px] (default: the policy's; 128)")
     p.add_argument("--device", default=None, help="torch device for the policy (default: the checkpoint's if available, else cpu)")
@@ -80,7 +81,9 @@ def main(argv: list[str] | None = None) -> int:
             controller = ExpertController()
             frame = args.frame or "BW"
         else:
-            controller = AsyncChunkPolicy(args.policy, latency_ms=args.latency_ms, device=args.device)
+            controller = AsyncChunkPolicy(
+                args.policy, latency_ms=args.latency_ms, device=args.device, n_action_steps=args.n_action_steps
+            )
             frame = controller.frame.name
             if args.frame is not None and args.frame != frame:
                 raise HclmError(f"--frame {args.frame} disagrees with the policy, which was trained in frame {frame}.")
@@ -134,6 +137,7 @@ def main(argv: list[str] | None = None) -> int:
         "seeds": [r.seed for r in results],
         "locomotion": args.locomotion,
         "latency_ms": args.latency_ms,
+        "n_action_steps": controller.config.n_action_steps if args.policy != EXPERT else None,
         "latency_steps": delay,
         "steps": [r.steps for r in results],
         "wall_s": round(time.perf_counter() - start, 3),
