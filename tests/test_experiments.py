@@ -98,6 +98,16 @@ def test_latency_quick(table1_quick, tmp_path):
     assert (tmp_path / "latency.png").stat().st_size > 1000
 
 
+def test_max_tolerated_latency_counts_a_drop_of_exactly_the_tolerance_as_tolerated():
+    from hclm_lerobot.scripts.experiment import max_tolerated_latency
+
+    rows = [{"latency_ms": ms, "success_rate": r} for ms, r in ((0.0, 0.4), (100.0, 0.3), (200.0, 0.0), (300.0, 0.4))]
+    assert max_tolerated_latency(rows, 0.1) == 100.0  # 0.3 is 0.1 below 0.4: tolerated; 0.0 is not
+    assert max_tolerated_latency(rows, 0.05) == 0.0
+    assert max_tolerated_latency(rows, 0.5) == 300.0
+    assert max_tolerated_latency([], 0.1) is None
+
+
 @pytest.mark.parametrize("latencies, message", [("0,abc", "comma-separated numbers"), ("0,-5", "finite and >= 0")])
 def test_latency_rejects_bad_latencies(latencies, message, tmp_path):
     out = subprocess.run(

@@ -459,6 +459,24 @@ def run_table1(args) -> dict:
     return summary
 
 
+def max_tolerated_latency(rows: list[dict], tolerance: float) -> float | None:
+    """The largest latency [ms] up to which no row's success rate fell more than ``tolerance``
+    below the first row's (rows in increasing latency); None for no rows.
+
+    Rates are counts over trials, so the comparison allows 1e-9 of rounding (0.4 - 0.1 < 0.3 in
+    floating point, and one trial in ten lost is exactly a 0.1 drop).
+    """
+    if not rows:
+        return None
+    base = rows[0]["success_rate"]
+    tolerated = None
+    for r in rows:
+        if r["success_rate"] < base - tolerance - 1e-9:
+            break
+        tolerated = r["latency_ms"]
+    return tolerated
+
+
 def run_latency(args) -> dict:
     """Success of one trained policy against simulated inference latency (asynchronous chunks)."""
     from concurrent.futures import ThreadPoolExecutor
@@ -499,12 +517,7 @@ def run_latency(args) -> dict:
     fig.tight_layout()
     fig.savefig(out / "latency.png", dpi=110)
     plt.close(fig)
-    base = rows[0]["success_rate"]
-    max_tolerated = None  # the largest latency up to which no point fell more than `tolerance` below the first
-    for r in rows:
-        if r["success_rate"] < base - args.tolerance:
-            break
-        max_tolerated = r["latency_ms"]
+    max_tolerated = max_tolerated_latency(rows, args.tolerance)
     summary = {"experiment": "latency", "policy": str(args.policy), "task": args.task, "orientation": args.orientation,
                "locomotion": args.locomotion, "seed": args.seed, "rows": rows, "tolerance": args.tolerance,
                "max_tolerated_latency_ms": max_tolerated,
