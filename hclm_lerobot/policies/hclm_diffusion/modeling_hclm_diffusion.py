@@ -142,7 +142,9 @@ class HCLMDiffusionModel(DiffusionModel):
         if not all(torch.isfinite(b).all() for b in buffers):
             raise ConfigError(
                 "relative actions need the dataset's position statistics: build the policy with "
-                "dataset_stats (make_policy does) or load a checkpoint that saved them."
+                "dataset_stats (make_policy does) or load a checkpoint that saved them (a checkpoint "
+                "trained before relative actions existed needs relative_actions=false and "
+                "object_relative_features=false in its config.json)."
             )
 
     def _now(self, state_n: Tensor) -> Tensor:
