@@ -26,7 +26,7 @@ import math
 import time
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Protocol
 
@@ -162,11 +162,8 @@ class AsyncChunkPolicy:
         if device is None:
             device = config.device if config.device == "cpu" or torch.cuda.is_available() else "cpu"
         config.device = device
-        if n_action_steps is not None:  # an inference-time choice: replan more (or less) often
-            limit = config.horizon - config.n_obs_steps + 1
-            if isinstance(n_action_steps, bool) or not isinstance(n_action_steps, int) or not 1 <= n_action_steps <= limit:
-                raise ConfigError(f"{n_action_steps=} must be an integer in [1, horizon - n_obs_steps + 1 = {limit}].")
-            config.n_action_steps = n_action_steps
+        if n_action_steps is not None:  # an inference-time choice; the config's own checks apply (ConfigError)
+            config = replace(config, n_action_steps=n_action_steps)
         self.policy = HCLMDiffusionPolicy.from_pretrained(self.path, config=config)
         self.policy.to(device).eval()
         self.pre, self.post = make_pre_post_processors(
