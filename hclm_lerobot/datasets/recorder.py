@@ -96,6 +96,7 @@ class RecorderConfig:
     max_steps: int | None = None  # truncate (and keep) episodes at this many steps
     push_to_hub: bool = False
     lowpass_cutoff_hz: float = LOWPASS_CUTOFF_HZ
+    demo_noise_m: float = 0.0  # DART execution noise [m] (tasks.session); the actions stay the expert's
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
@@ -125,6 +126,7 @@ class RecorderConfig:
             seed=self.seed,
             render_cameras=self.use_images,
             reset_on_record_announcement=False,
+            demo_noise_m=self.demo_noise_m,
         )
 
     def lowpass(self, fps: int) -> LowPassConfig:
@@ -152,6 +154,7 @@ class RecordSummary:
     interrupted: bool = False
     pushed: bool = False
     lowpass_cutoff_hz: float = LOWPASS_CUTOFF_HZ
+    demo_noise_m: float = 0.0
 
     def as_dict(self) -> dict[str, Any]:
         failures = Counter(e.reason for e in self.episodes if e.reason not in (None, TRUNCATED))
@@ -165,6 +168,7 @@ class RecordSummary:
             "failures": dict(failures),
             "frames": self.frames,
             "fps": self.fps,
+            "demo_noise_m": self.demo_noise_m,
             "wall_s": round(self.wall_s, 3),
             "frames_per_s": round(self.frames / self.wall_s, 3) if self.wall_s > 0 else 0.0,
             "lowpass_cutoff_hz": self.lowpass_cutoff_hz,
@@ -332,7 +336,8 @@ class Recorder:
     def __init__(self, cfg: RecorderConfig) -> None:
         self.cfg = cfg
         self.summary = RecordSummary(
-            root=str(cfg.root), repo_id=cfg.repo_id, fps=0, lowpass_cutoff_hz=cfg.lowpass_cutoff_hz
+            root=str(cfg.root), repo_id=cfg.repo_id, fps=0, lowpass_cutoff_hz=cfg.lowpass_cutoff_hz,
+            demo_noise_m=cfg.demo_noise_m,
         )
 
     def run(self, progress: bool = True) -> RecordSummary:

@@ -35,6 +35,8 @@ class HCLMDualSimConfig(RobotConfig):
     seed: int = 0
     render_cameras: bool = True
     admittance: bool = True
+    # Execution noise on expert-driven episodes [m] (DART; tasks.session): recorded actions stay clean.
+    demo_noise_m: float = 0.0
     # Start episode k (seed + k) when lerobot-record announces "Recording episode k" (its only
     # per-episode signal; see HCLMDualSim's docstring).
     reset_on_record_announcement: bool = True
@@ -63,6 +65,7 @@ class HCLMDualSimConfig(RobotConfig):
             camera_width=self.camera_width,
             render_cameras=self.render_cameras,
             admittance=self.admittance,
+            demo_noise_m=self.demo_noise_m,
         )
 
 

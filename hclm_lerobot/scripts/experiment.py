@@ -435,7 +435,7 @@ def run_table1(args) -> dict:
             rec = _run_module("hclm_lerobot.scripts.record", [
                 "--task", task, "--episodes", str(args.demos), "--root", str(root), "--repo-id", f"local/hclm_{task}",
                 "--orientation", "nominal", "--seed", str(args.seed), "--locomotion", args.locomotion,
-                "--no-images", "--no-video", "--json",
+                "--no-images", "--no-video", "--demo-noise-m", str(args.demo_noise_m), "--json",
             ], threads=args.threads)
             demos[task] = rec.get("episodes_recorded")
         else:
@@ -454,7 +454,8 @@ def run_table1(args) -> dict:
     print(table, file=sys.stderr)
     summary = {"experiment": "table1", "cells": cells, "table_markdown": table, "locomotion": args.locomotion,
                "demos": demos, "train_steps": args.train_steps, "batch_size": args.batch_size, "lr": args.lr,
-               "prediction_type": args.prediction_type, "trials": args.trials, "seed": args.seed}
+               "prediction_type": args.prediction_type, "trials": args.trials, "seed": args.seed,
+               "demo_noise_m": args.demo_noise_m}
     _write_json(out / "table1.json", summary)
     return summary
 
@@ -578,6 +579,8 @@ def build_parser() -> argparse.ArgumentParser:
             s.add_argument("--jobs", type=int, choices=(1, 2), default=2, help="train/evaluate W and BW side by side")
             s.add_argument("--threads", type=int, default=1, help="torch/OpenMP threads per process")
             s.add_argument("--trials", type=int, default=20)
+            s.add_argument("--demo-noise-m", type=float, default=0.0,
+                           help="DART execution noise on the recorded demonstrations [m] (hclm-record --demo-noise-m)")
             s.add_argument("--reuse-data", action="store_true", help="keep an already recorded dataset under OUTPUT_DIR/data")
             s.add_argument("--reuse-policies", action="store_true", help="evaluate the checkpoints already under OUTPUT_DIR/policies instead of training")
             s.add_argument("--prediction-type", choices=("epsilon", "sample"), default="sample",

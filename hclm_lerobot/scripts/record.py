@@ -38,6 +38,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-images", action="store_true", help="record no wrist images (state + environment state only)")
     p.add_argument("--keep-failures", action="store_true", help="also keep unsuccessful episodes")
     p.add_argument("--max-steps", type=int, default=None, help="truncate every episode at this many 20 Hz steps (kept)")
+    p.add_argument("--demo-noise-m", type=float, default=0.0,
+                   help="DART: execution noise on the expert's approaches [m, per-axis std]; actions stay the expert's")
     p.add_argument("--push-to-hub", action="store_true", help="upload the dataset with LeRobotDataset.push_to_hub()")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last stdout line")
     return p
@@ -63,6 +65,7 @@ def main(argv: list[str] | None = None) -> int:
             keep_failures=args.keep_failures,
             max_steps=args.max_steps,
             push_to_hub=args.push_to_hub,
+            demo_noise_m=args.demo_noise_m,
         )
     except HclmError as exc:
         parser.error(str(exc))

@@ -171,12 +171,34 @@ class ScriptedExpert:
     def reset(self) -> None:
         self._index = 0
         self._t_in = 0.0
+        self.exploration_weight = np.zeros(2)  # of the last waypoint from act(); see below
         self._start: tuple[Pose, Pose] | None = None
         self._end: tuple[Pose, Pose] | None = None
 
     @property
     def finished(self) -> bool:
         return self._index >= len(self.segments)
+
+    def _exploration_weight(self, duration: float) -> np.ndarray:
+        """Per robot, the weight in [0, 1] of execution noise on the current waypoint (DART).
+
+        1 while robot i's gripper is open and stays open in the next segment; while its gripper is
+        open and the next segment closes it, ``1 - s`` with ``s`` the segment's profile progress
+        (so the noise is gone by the time the grasp settles and closes); 0 while it is closed or
+        once the script has finished. A demonstration perturbed this way visits states off the
+        nominal approach and labels them with the expert's target, i.e. with the correction.
+        """
+        w = np.zeros(2)
+        if self.finished:
+            return w
+        seg = self.segment
+        nxt = self.segments[self._index + 1] if self._index + 1 < len(self.segments) else None
+        progress = min(1.0, self._t_in / duration) if duration > 0 else 1.0
+        for i in range(2):
+            if seg.gripper[i] >= 0.5:
+                continue
+            w[i] = 1.0 - progress if nxt is not None and nxt.gripper[i] >= 0.5 else 1.0
+        return w
 
     @property
     def segment(self) -> Segment:
@@ -199,6 +221,7 @@ class ScriptedExpert:
             np.array(seg.gripper, dtype=float),
             seg.shared,
         )
+        self.exploration_weight = self._exploration_weight(duration)
         if not self.finished:
             self._t_in += self.dt
             profile_done = self._t_in >= duration + seg.hold_s * self.time_scale - 1e-9

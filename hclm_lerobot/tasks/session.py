@@ -10,6 +10,17 @@ gated: an episode driven by the scripted expert (:meth:`Session.expert_action` c
 once the expert's schedule has finished with the test true, as recorded demonstrations end; an
 episode driven by anyone else (a policy) succeeds once the test has held for
 ``POLICY_SUCCESS_HOLD_S`` without a break, so passing through the goal is not enough.
+
+Demonstration noise (DART, Laskey et al. 2017). With ``SessionConfig.demo_noise_m = σ > 0`` an
+expert-driven episode executes ``p* + w_i(t) n_i(t)`` instead of the expert's target ``p*``, where
+``n_i`` is an Ornstein–Uhlenbeck process per robot (stationary standard deviation σ per axis,
+correlation time ``demo_noise_tau_s``; ``n ← a n + sqrt(1 − a²) σ ε``, ``a = exp(−Δt / τ)``,
+its norm clipped at ``2 sqrt(3) σ``) and ``w_i`` the expert's exploration weight (1 on approaches
+with an open gripper, fading to 0 before a grasp closes, 0 while holding:
+:meth:`~hclm_lerobot.tasks.base.ScriptedExpert._exploration_weight`). :meth:`Session.step`
+returns the *clean* target, which is what a recorder stores as the action: the recorded states
+leave the nominal path and the labels pull back to it, so a policy learns to correct its own drift.
+The noise has its own generator (seeded by the episode seed), so layouts do not change.
 """
 
 from __future__ import annotations
@@ -31,6 +42,20 @@ from hclm_lerobot.wbc.locomotion import LocomotionMode
 
 LEGGED_EXPERT_TIME_SCALE = 1.4
 POLICY_SUCCESS_HOLD_S = 1.0  # a non-expert episode succeeds once the success test held this long [s]
+DEMO_NOISE_STREAM = 0xDA27  # second seed word of the demonstration-noise generator
+
+
+def ou_step(n: np.ndarray, eps: np.ndarray, sigma: float, dt_s: float, tau_s: float) -> np.ndarray:
+    """One step of the demonstration-noise process, rows = robots:
+
+    ``n' = a n + sqrt(1 − a²) σ ε`` with ``a = exp(−dt / τ)`` (stationary per-axis std σ, lag-1
+    autocorrelation ``a``), then each row's norm clipped at ``2 sqrt(3) σ`` (twice its RMS).
+    """
+    a = float(np.exp(-dt_s / tau_s))
+    out = a * np.asarray(n, float) + np.sqrt(1.0 - a * a) * sigma * np.asarray(eps, float)
+    cap = 2.0 * np.sqrt(3.0) * sigma
+    norm = np.linalg.norm(out, axis=-1, keepdims=True)
+    return out * np.minimum(1.0, cap / np.maximum(norm, 1e-12))
 
 
 @dataclass(frozen=True)
@@ -46,8 +71,15 @@ class SessionConfig:
     wbc: WBCConfig | None = None
     # Scripted-expert slow-down; None: 1.0 with ideal locomotion, 1.4 on the legs.
     expert_time_scale: float | None = None
+    # Execution noise on expert-driven episodes (module docstring) [m]; 0: none.
+    demo_noise_m: float = 0.0
+    demo_noise_tau_s: float = 0.5
 
     def __post_init__(self) -> None:
+        if not (np.isfinite(self.demo_noise_m) and 0.0 <= self.demo_noise_m <= 0.1):
+            raise ConfigError(f"{self.demo_noise_m=} must be in [0, 0.1] m.")
+        if not (np.isfinite(self.demo_noise_tau_s) and self.demo_noise_tau_s > 0):
+            raise ConfigError(f"{self.demo_noise_tau_s=} must be > 0 s.")
         make_scenario(self.task)  # validates the name
         Orientation.parse(self.orientation)
         LocomotionMode.parse(self.locomotion)
@@ -96,6 +128,8 @@ class Session:
         self.outcome = Outcome(False, False, None)
         self.last_gripper = np.zeros(2)
         self.tick_log: list[TickInfo] = []
+        self._demo_noise = np.zeros((2, 3))
+        self._demo_noise_rng = np.random.default_rng([cfg.seed, DEMO_NOISE_STREAM])
         self._rng = np.random.default_rng(cfg.seed)
         self.episode_seed = cfg.seed
         self._episode_callbacks: list = []
@@ -139,6 +173,8 @@ class Session:
         self.outcome = Outcome(False, False, None)
         self.last_gripper = np.zeros(2)
         self.tick_log = []
+        self._demo_noise = np.zeros((2, 3))
+        self._demo_noise_rng = np.random.default_rng([self.episode_seed, DEMO_NOISE_STREAM])
         base_pos, base_quat = self.scene.base_pose(0)
         self.canonical = CanonicalFrame.from_base_pose(base_pos, base_quat)
         for p in self.perturbations:
@@ -183,7 +219,8 @@ class Session:
             raise ConfigError("call reset() before step()")
         target = validate_targets(pos_world, quat_world, gripper)  # ActionError before anything moves
         drift = sum((p.offsets(self, self.time_s) for p in self.perturbations if hasattr(p, "offsets")), np.zeros((2, 3)))
-        applied = self.controller.set_targets(target.pos + drift, target.quat, target.gripper)
+        noise = self._next_demo_noise()
+        applied = self.controller.set_targets(target.pos + drift + noise, target.quat, target.gripper)
         self.last_gripper = applied.gripper.copy()
         self.controller.shared_object = shared_object if shared_object is not None else self._infer_shared(applied)
         try:
@@ -195,7 +232,19 @@ class Session:
         for p in self.perturbations:
             p.on_step(self)
         self.outcome = self._evaluate()
-        return applied
+        return EETargets(applied.pos - noise, applied.quat, applied.gripper)
+
+    def _next_demo_noise(self) -> np.ndarray:
+        """This step's demonstration noise (2, 3) [m] (module docstring); zeros unless expert-driven."""
+        sigma = self.config.demo_noise_m
+        if sigma <= 0.0 or not self.expert_driven:
+            return np.zeros((2, 3))
+        eps = self._demo_noise_rng.standard_normal((2, 3))
+        self._demo_noise = ou_step(
+            self._demo_noise, eps, sigma, self.controller.config.waypoint_dt_s, self.config.demo_noise_tau_s
+        )
+        return self._demo_noise * self.expert.exploration_weight[:, None]
+
 
     def _evaluate(self) -> Outcome:
         """The episode's outcome after a step, with the success gate of the module docstring."""
