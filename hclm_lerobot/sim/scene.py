@@ -356,6 +356,21 @@ class DualRobotScene:
             raise ConfigError(f"arm target must be {arx.N_ARM} finite joint angles, got {q!r}")
         self.data.ctrl[h.arm_actuators] = np.clip(q, arx.Q_LOWER, arx.Q_UPPER)
 
+    def set_arm_servo_scale(self, i: int, kp_scale: float, kv_scale: float) -> None:
+        """Robot ``i``'s arm position servos with ``k_p = kp_scale · k_p0``, ``k_v = kv_scale · k_v0``.
+
+        A MuJoCo position actuator is ``τ = k_p (q* − q) − k_v q̇`` (``gainprm[0] = k_p``,
+        ``biasprm[1:3] = (−k_p, −k_v)``); the nominal gains are those of ``arx5_params``.
+        """
+        if not (0.0 < kp_scale <= 1.0 and 0.0 < kv_scale <= 1.0):
+            raise ConfigError(f"servo scales must lie in (0, 1], got {kp_scale=}, {kv_scale=}")
+        act = self.robots[i].arm_actuators
+        kp = np.array([j.kp_nm_per_rad for j in arx.ARM_JOINTS]) * kp_scale
+        kv = np.array([j.kv_nms_per_rad for j in arx.ARM_JOINTS]) * kv_scale
+        self.model.actuator_gainprm[act, 0] = kp
+        self.model.actuator_biasprm[act, 1] = -kp
+        self.model.actuator_biasprm[act, 2] = -kv
+
     def set_gripper(self, i: int, command: float) -> None:
         """Gripper command in [0, 1]: 0 open, 1 closed."""
         self.data.ctrl[self.robots[i].gripper_actuators] = robot_lib.gripper_command_to_ctrl(command)

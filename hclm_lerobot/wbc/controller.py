@@ -95,6 +95,12 @@ class WBCConfig:
     # turns every force-driven rate (admittance yield, feedback) into an immediate position step
     # that the partner feels as force (measured: ‖f_int‖ oscillating at 20–90 N in carrying).
     servo_lead_in_closed_chain: bool = False
+    # Joint impedance while both grippers hold the shared object: the arm servos' k_p and k_v are
+    # scaled by these (1: the nominal stiff servos). A softer chain turns the two trunks' gait sway
+    # that the base-motion compensation misses into less internal force (f ≈ K_chain Δx); the EE
+    # task's feedback still integrates the static error away (q_cmd is an integrator).
+    closed_chain_servo_kp_scale: float = 1.0
+    closed_chain_servo_kv_scale: float = 1.0
     # With False the EE task acts on the arm only and the base follows the MPC reference alone.
     ee_task_moves_base: bool = True
     qp_dcbf_gamma_per_tick: float = 0.05
@@ -121,6 +127,9 @@ class WBCConfig:
             raise ConfigError(f"{self.qp.dt_s=} must equal {self.tick_dt_s=}")
         if not 0 < self.qp_dcbf_gamma_per_tick <= 1:
             raise ConfigError(f"{self.qp_dcbf_gamma_per_tick=} must be in (0, 1]")
+        for name in ("closed_chain_servo_kp_scale", "closed_chain_servo_kv_scale"):
+            if not 0.0 < getattr(self, name) <= 1.0:
+                raise ConfigError(f"{name}={getattr(self, name)!r} must lie in (0, 1]")
         for name in ("ee_pos_gain_1_s", "ee_rot_gain_1_s", "ee_weight", "base_weight", "arm_leash_rad"):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"{name}={getattr(self, name)!r} must be > 0")
@@ -226,6 +235,8 @@ class WholeBodyController:
         cut = self.config.base_motion_cutoff_hz
         self._twist_filters = [OnlineLowPass(cut, self.config.tick_dt_s) if cut else None for _ in range(N_ROBOTS)]
         self.shared_object = None
+        self._soft_servos = True  # forces the restore below
+        self._set_soft_servos(False)
         self.stats = {"qp_failures": 0, "mpc_failures": 0, "ticks": 0}
         self._last_info: TickInfo | None = None
 
@@ -295,6 +306,7 @@ class WholeBodyController:
 
         # 4. reactive QP and 5. execution
         closed_chain = self.shared_object is not None and bool(np.all(target.gripper > 0.5))
+        self._set_soft_servos(closed_chain)
         qp_failed = [False, False]
         for i in range(N_ROBOTS):
             ee = ee_now[i]
@@ -432,6 +444,17 @@ class WholeBodyController:
         wrenches = np.stack([self.wrist_wrench_world(i) for i in range(N_ROBOTS)])
         f_int = internal_wrench(grasp_matrix(ft_pos - obj_pos), wrenches.reshape(-1)).reshape(N_ROBOTS, 6)
         return float(np.linalg.norm(f_int[:, :3]))
+
+    def _set_soft_servos(self, soft: bool) -> None:
+        """Arm servos at the closed-chain gains (``soft``) or the nominal ones; acts on changes only."""
+        cfg = self.config
+        if soft == self._soft_servos or (cfg.closed_chain_servo_kp_scale == 1.0 and cfg.closed_chain_servo_kv_scale == 1.0):
+            self._soft_servos = soft
+            return
+        kp, kv = (cfg.closed_chain_servo_kp_scale, cfg.closed_chain_servo_kv_scale) if soft else (1.0, 1.0)
+        for i in range(N_ROBOTS):
+            self.scene.set_arm_servo_scale(i, kp, kv)
+        self._soft_servos = soft
 
     def _execute(self, i: int, nu: np.ndarray, jac: np.ndarray, base, q_arm: np.ndarray, gripper: float, hold: bool,
                  closed_chain: bool = False) -> None:
