@@ -37,10 +37,11 @@ def _ctx() -> ExpertContext:
 
 def test_exploration_weight_fades_before_a_grasp_and_is_zero_while_holding():
     hold = lambda c: c.prev  # noqa: E731
-    # robot 1 approaches (1 s), then closes; robot 2 stays open throughout.
+    # robot 1 approaches (1 s), grasps, closes, releases; robot 2 closes at the end only.
     expert = ScriptedExpert(
         [Segment("approach", 1.0, hold, (0.0, 0.0)), Segment("grasp", 1.0, hold, (0.0, 0.0)),
-         Segment("close", 0.5, hold, (1.0, 0.0))],
+         Segment("close", 0.5, hold, (1.0, 0.0)), Segment("release", 0.5, hold, (0.0, 0.0)),
+         Segment("retreat", 0.5, hold, (0.0, 0.0)), Segment("b_close", 0.5, hold, (0.0, 1.0))],
         waypoint_dt_s=0.1,
     )
     weights = []
@@ -51,8 +52,10 @@ def test_exploration_weight_fades_before_a_grasp_and_is_zero_while_holding():
     # approach: the next segment keeps both open -> 1; grasp: robot 1's next segment closes -> 1 - t/T.
     np.testing.assert_allclose(w[:10, 0], 1.0)
     np.testing.assert_allclose(w[10:20, 0], 1.0 - np.arange(10) / 10.0, atol=1e-9)
-    np.testing.assert_allclose(w[20:, 0], 0.0)
-    np.testing.assert_allclose(w[:, 1], 1.0)  # never closes, and the script's end is open too
+    np.testing.assert_allclose(w[20:, 0], 0.0)  # closed, then after its last grasp: no noise
+    np.testing.assert_allclose(w[:30, 1], 1.0)  # robot 2 closes only in b_close: full noise before ...
+    np.testing.assert_allclose(w[30:35, 1], 1.0 - np.arange(5) / 5.0, atol=1e-9)  # ... fading in retreat
+    np.testing.assert_allclose(w[35:, 1], 0.0)
 
 
 @pytest.fixture(scope="module")

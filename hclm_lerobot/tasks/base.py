@@ -182,22 +182,25 @@ class ScriptedExpert:
     def _exploration_weight(self, duration: float) -> np.ndarray:
         """Per robot, the weight in [0, 1] of execution noise on the current waypoint (DART).
 
-        1 while robot i's gripper is open and stays open in the next segment; while its gripper is
-        open and the next segment closes it, ``1 - s`` with ``s`` the segment's profile progress
-        (so the noise is gone by the time the grasp settles and closes); 0 while it is closed or
-        once the script has finished. A demonstration perturbed this way visits states off the
-        nominal approach and labels them with the expert's target, i.e. with the correction.
+        Noise belongs to *approaches*: robot i's gripper is open now and closes in a later segment.
+        Then the weight is 1, except in the segment right before the close, where it fades as
+        ``1 - s`` with ``s`` the segment's profile progress (so the noise is gone when the grasp
+        settles and closes). It is 0 while the gripper is closed, after the robot's last grasp
+        (a retreat next to a held or placed object is not worth perturbing), and once the script
+        has finished. A demonstration perturbed this way visits states off the nominal approach
+        and labels them with the expert's target, i.e. with the correction.
         """
         w = np.zeros(2)
         if self.finished:
             return w
         seg = self.segment
-        nxt = self.segments[self._index + 1] if self._index + 1 < len(self.segments) else None
         progress = min(1.0, self._t_in / duration) if duration > 0 else 1.0
         for i in range(2):
             if seg.gripper[i] >= 0.5:
                 continue
-            w[i] = 1.0 - progress if nxt is not None and nxt.gripper[i] >= 0.5 else 1.0
+            later = [j for j in range(self._index + 1, len(self.segments)) if self.segments[j].gripper[i] >= 0.5]
+            if later:
+                w[i] = 1.0 - progress if later[0] == self._index + 1 else 1.0
         return w
 
     @property
