@@ -336,7 +336,7 @@ def test_env_config_maps_to_policy_features(vec_env):
     cfg, _ = vec_env
     features = env_to_policy_features(cfg)
     assert features[schema.OBS_STATE].shape == (16,)
-    assert features[schema.OBS_ENV_STATE].shape == (7,)
+    assert features[schema.OBS_ENV_STATE].shape == (14,)  # the bottle and the place target
     assert features[schema.ACTION].shape == (16,)
     for key in schema.IMAGE_KEYS:
         assert features[key].shape == (3, CAM, CAM)
