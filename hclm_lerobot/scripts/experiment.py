@@ -327,12 +327,14 @@ COMPLIANCE_CASES = {
 }
 
 
-def compliance_trial(task: str, admittance: bool, seed: int, rate_m_s: float, locomotion: str) -> dict:
+def compliance_trial(task: str, admittance: bool, seed: int, rate_m_s: float, locomotion: str, wbc=None) -> dict:
+    """One expert episode of ``task`` with reference drift in its shared-object segment; ``wbc``: a
+    :class:`~hclm_lerobot.wbc.controller.WBCConfig` (None: the default)."""
     from hclm_lerobot.tasks.perturbations import ReferenceDrift
     from hclm_lerobot.tasks.session import Session, SessionConfig
 
     segment, duration = COMPLIANCE_CASES[task]
-    session = Session(SessionConfig(task=task, locomotion=locomotion, render_cameras=False, admittance=admittance))
+    session = Session(SessionConfig(task=task, locomotion=locomotion, render_cameras=False, admittance=admittance, wbc=wbc))
     session.reset(seed)
     t, f = [], []
     drift_started = False
@@ -355,11 +357,14 @@ def compliance_trial(task: str, admittance: bool, seed: int, rate_m_s: float, lo
 
 
 def run_compliance(args) -> dict:
+    from hclm_lerobot.wbc.controller import WBCConfig
+
     tasks = ("carrying", "handover_kitchen") if not args.quick else ("carrying",)
+    wbc = WBCConfig(closed_chain_servo_kp_scale=args.servo_kp_scale, closed_chain_servo_kv_scale=args.servo_kv_scale)
     runs = []
     for task in tqdm(tasks, desc="compliance", file=sys.stderr, disable=None):
         for adm in (True, False):
-            runs.append(compliance_trial(task, adm, args.seed, args.drift_rate, args.locomotion))
+            runs.append(compliance_trial(task, adm, args.seed, args.drift_rate, args.locomotion, wbc=wbc))
     plt = _plt()
     out = args.output_dir
     out.mkdir(parents=True, exist_ok=True)
@@ -379,6 +384,7 @@ def run_compliance(args) -> dict:
     plt.close(fig)
     summary = {
         "experiment": "compliance", "locomotion": args.locomotion, "seed": args.seed, "drift_rate_m_s": args.drift_rate,
+        "closed_chain_servo_kp_scale": args.servo_kp_scale, "closed_chain_servo_kv_scale": args.servo_kv_scale,
         "runs": [{k: r[k] for k in ("task", "admittance", "success", "failure", "peak_internal_force_n")} for r in runs],
         "figures": [str(out / "compliance_internal_force.png")],
     }
@@ -570,6 +576,10 @@ def build_parser() -> argparse.ArgumentParser:
             s.add_argument("--threads", type=int, default=1)
         if name == "compliance":
             s.add_argument("--drift-rate", type=float, default=0.03, help="reference drift speed per arm [m/s]")
+            s.add_argument("--servo-kp-scale", type=float, default=1.0,
+                           help="arm servo stiffness scale while the chain is closed (WBCConfig.closed_chain_servo_kp_scale)")
+            s.add_argument("--servo-kv-scale", type=float, default=1.0,
+                           help="arm servo damping scale while the chain is closed (WBCConfig.closed_chain_servo_kv_scale)")
         if name == "table1":
             s.add_argument("--tasks", default="carrying", help="comma-separated scenarios")
             s.add_argument("--demos", type=int, default=50)
