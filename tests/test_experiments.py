@@ -98,6 +98,38 @@ def test_latency_quick(table1_quick, tmp_path):
     assert (tmp_path / "latency.png").stat().st_size > 1000
 
 
+@pytest.mark.timeout(1500)
+def test_openloop_quick(table1_quick, tmp_path):
+    """The open-loop check predicts from dataset frames and writes its figures."""
+    _, out = table1_quick
+    ckpt = out / "policies" / "carrying_W" / "checkpoints" / "last" / "pretrained_model"
+    res = _run(["openloop", "--policy", str(ckpt), "--dataset-root", str(out / "data" / "carrying")], tmp_path)
+    assert res["frames"] == 8 and res["frame"] == "W" and 0 < res["actions_compared"] <= 8 * 8 * 2
+    assert 0.0 <= res["position_error_median_m"] <= res["position_error_p90_m"] <= res["position_error_max_m"]
+    assert 0.0 <= res["gripper_mismatch_rate"] <= 1.0
+    assert (tmp_path / "openloop.json").is_file()
+
+
+@pytest.mark.timeout(1500)
+def test_openloop_compares_every_unpadded_action_once(table1_quick):
+    """Over all frames, the number of compared actions is what the episode lengths say: frame t of an
+    episode of length L has min(T_a, L - t) real actions ahead (two robots each)."""
+    from lerobot.datasets import LeRobotDatasetMetadata
+
+    from hclm_lerobot.scripts.experiment import open_loop_errors
+
+    _, out = table1_quick
+    root = out / "data" / "carrying"
+    ckpt = out / "policies" / "carrying_BW" / "checkpoints" / "last" / "pretrained_model"
+    meta = LeRobotDatasetMetadata("local/x", root=root)
+    lengths = [int(t - f) for f, t in zip(meta.episodes["dataset_from_index"], meta.episodes["dataset_to_index"], strict=True)]
+    t_a = json.loads((ckpt / "config.json").read_text())["n_action_steps"]
+    expected = 2 * sum(min(t_a, n - t) for n in lengths for t in range(n))
+    res = open_loop_errors(ckpt, root, frames=sum(lengths), seed=0, batch_size=256)
+    assert res["frames"] == sum(lengths)
+    assert res["actions_compared"] == expected
+
+
 def test_max_tolerated_latency_counts_a_drop_of_exactly_the_tolerance_as_tolerated():
     from hclm_lerobot.scripts.experiment import max_tolerated_latency
 

@@ -17,6 +17,8 @@
   latency before success drops.
 * ``table1``: W vs BW policies trained from the same expert dataset, evaluated under nominal and
   arbitrary orientations (the paper's Table I layout).
+* ``openloop``: a checkpoint's open-loop action error on a dataset's own frames (is the network
+  fitting the expert? — the counterpart of the closed-loop success of ``table1``).
 
 Every command takes ``--output-dir``, ``--seed``, a size option for a quick run, prints progress on
 stderr and, with ``--json``, its figures as one JSON object on the last stdout line.
@@ -392,6 +394,75 @@ def run_compliance(args) -> dict:
     return summary
 
 
+# -------------------------------------------------------------------------------------- openloop
+def open_loop_errors(policy_path: Path, dataset_root: Path, frames: int, seed: int, batch_size: int = 64) -> dict:
+    """Open-loop error of a checkpoint's executed actions on ``frames`` random frames of a dataset.
+
+    For each sampled frame ``t`` the policy gets the dataset's observation window (``T_o`` steps,
+    through its own preprocessor, so a "W" policy sees the world-frame copies) and predicts the
+    ``T_a`` actions it would execute from ``t``; they are compared with the dataset's actions
+    ``t .. t + T_a − 1`` in the policy's frame, after both went through the postprocessor (metric
+    positions, binary grippers): per action and robot, the position error ``‖p̂ − p‖`` [m] and
+    whether the gripper command differs. Padded actions (past an episode's end) are skipped.
+    """
+    import torch
+    from lerobot.datasets import LeRobotDataset
+    from lerobot.datasets.factory import resolve_delta_timestamps
+
+    from hclm_lerobot.datasets.schema import GRIPPER_INDICES, POS_SLICES
+    from hclm_lerobot.envs.rollout import AsyncChunkPolicy
+
+    controller = AsyncChunkPolicy(policy_path)
+    cfg, policy = controller.config, controller.policy
+    meta_ds = LeRobotDataset(f"local/{Path(dataset_root).name}", root=dataset_root)
+    delta = resolve_delta_timestamps(cfg, meta_ds.meta)
+    ds = LeRobotDataset(f"local/{Path(dataset_root).name}", root=dataset_root, delta_timestamps=delta)
+    rng = np.random.default_rng(seed)
+    idx = rng.choice(len(ds), size=min(frames, len(ds)), replace=False)
+    generator = torch.Generator().manual_seed(seed)
+    start = cfg.n_obs_steps - 1  # the chunk's action for "now" (generate_actions' first)
+    pos_err, grip_wrong = [], []
+    for b in range(0, len(idx), batch_size):
+        items = [ds[int(i)] for i in idx[b : b + batch_size]]
+        batch = {k: torch.stack([it[k] for it in items]) for k in items[0] if isinstance(items[0][k], torch.Tensor)}
+        batch = controller.pre(batch)
+        model_in = dict(batch)
+        if cfg.image_features:
+            model_in["observation.images"] = torch.stack([batch[k] for k in cfg.image_features], dim=-4)
+        noise = torch.randn((len(items), cfg.horizon, batch["action"].shape[-1]), generator=generator)
+        with torch.inference_mode():
+            pred = controller.post(policy.diffusion.generate_actions(model_in, noise=noise)).numpy()
+            truth = controller.post(batch["action"][:, start : start + cfg.n_action_steps]).numpy()
+        valid = ~batch["action_is_pad"][:, start : start + cfg.n_action_steps].numpy()
+        for sl, g in zip(POS_SLICES, GRIPPER_INDICES, strict=True):
+            pos_err.append(np.linalg.norm(pred[..., sl] - truth[..., sl], axis=-1)[valid])
+            grip_wrong.append((pred[..., g] != truth[..., g])[valid])
+    controller.close()
+    e, g = np.concatenate(pos_err), np.concatenate(grip_wrong)
+    return {
+        "frames": int(len(idx)), "actions_compared": int(e.size), "frame": cfg.frame,
+        "position_error_median_m": float(np.median(e)), "position_error_p90_m": float(np.quantile(e, 0.9)),
+        "position_error_max_m": float(e.max()), "gripper_mismatch_rate": float(g.mean()),
+    }
+
+
+def run_openloop(args) -> dict:
+    if args.policy is None or args.dataset_root is None:
+        raise SystemExit("hclm-experiment openloop needs --policy CHECKPOINT and --dataset-root DATASET")
+    frames = 8 if args.quick else args.frames
+    res = open_loop_errors(args.policy, args.dataset_root, frames, args.seed)
+    print(
+        f"openloop: median {100 * res['position_error_median_m']:.2f} cm, p90 {100 * res['position_error_p90_m']:.2f} cm, "
+        f"gripper mismatch {100 * res['gripper_mismatch_rate']:.1f} % over {res['actions_compared']} actions",
+        file=sys.stderr,
+    )
+    summary = {"experiment": "openloop", "policy": str(args.policy), "dataset_root": str(args.dataset_root),
+               "seed": args.seed, **res}
+    args.output_dir.mkdir(parents=True, exist_ok=True)
+    _write_json(args.output_dir / "openloop.json", summary)
+    return summary
+
+
 # ---------------------------------------------------------------------------------------- table1
 def _train_table1_policy(args, task: str, frame: str, root: Path, run_dir: Path) -> None:
     _run_module("hclm_lerobot.scripts.train", [
@@ -553,7 +624,7 @@ def _run_module(module: str, argv: list[str], threads: int | None = None, parse_
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hclm-experiment", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="experiment", required=True)
-    for name in ("push", "obstacle", "compliance", "table1", "latency"):
+    for name in ("push", "obstacle", "compliance", "table1", "latency", "openloop"):
         s = sub.add_parser(name)
         s.add_argument("--output-dir", type=Path, default=Path(f"outputs/experiments/{name}"))
         s.add_argument("--seed", type=int, default=0)
@@ -574,6 +645,10 @@ def build_parser() -> argparse.ArgumentParser:
             s.add_argument("--n-action-steps", type=int, default=8, help="T_a of the policy (for the figure's marker)")
             s.add_argument("--jobs", type=int, choices=(1, 2), default=2)
             s.add_argument("--threads", type=int, default=1)
+        if name == "openloop":
+            s.add_argument("--policy", type=Path, default=None, help="hclm_diffusion checkpoint (pretrained_model folder)")
+            s.add_argument("--dataset-root", type=Path, default=None, help="a dataset recorded by hclm-record")
+            s.add_argument("--frames", type=int, default=512, help="random frames to predict from")
         if name == "compliance":
             s.add_argument("--drift-rate", type=float, default=0.03, help="reference drift speed per arm [m/s]")
             s.add_argument("--servo-kp-scale", type=float, default=1.0,
@@ -608,7 +683,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.experiment == "latency" and args.quick:
         args.trials = 1
     runner = {"push": run_push, "obstacle": run_obstacle, "compliance": run_compliance, "table1": run_table1,
-              "latency": run_latency}[args.experiment]
+              "latency": run_latency, "openloop": run_openloop}[args.experiment]
     summary = runner(args)
     summary["wall_s"] = round(time.perf_counter() - start, 1)
     emit(summary, args.json)
