@@ -664,8 +664,9 @@ def build_parser() -> argparse.ArgumentParser:
             s.add_argument("--jobs", type=int, choices=(1, 2), default=2, help="train/evaluate W and BW side by side")
             s.add_argument("--threads", type=int, default=1, help="torch/OpenMP threads per process")
             s.add_argument("--trials", type=int, default=20)
-            s.add_argument("--demo-noise-m", type=float, default=0.0,
-                           help="DART execution noise on the recorded demonstrations [m] (hclm-record --demo-noise-m)")
+            s.add_argument("--demo-noise-m", type=float, default=0.015,
+                           help="DART execution noise on the recorded demonstrations [m] (hclm-record --demo-noise-m; "
+                                "0: clean demonstrations)")
             s.add_argument("--reuse-data", action="store_true", help="keep an already recorded dataset under OUTPUT_DIR/data")
             s.add_argument("--reuse-policies", action="store_true", help="evaluate the checkpoints already under OUTPUT_DIR/policies instead of training")
             s.add_argument("--prediction-type", choices=("epsilon", "sample"), default="sample",
