@@ -116,7 +116,8 @@ def test_recorded_dataset_follows_the_dual_frame_schema(recorded):
     assert ds.num_episodes == 2 and len(ds) == 2 * STEPS and ds.fps == 20
     assert ds.meta.robot_type == "hclm_dual_sim"
     schema.validate_dataset_features(ds.meta.features)
-    assert ds.meta.features[schema.OBS_ENV_STATE]["names"] == [f"bottle.{f}" for f in ("x", "y", "z", "qw", "qx", "qy", "qz")]
+    assert ds.meta.features[schema.OBS_ENV_STATE]["names"] == [  # the bottle, then the place target
+        f"{name}.{f}" for name in ("bottle", "place") for f in ("x", "y", "z", "qw", "qx", "qy", "qz")]
     item = ds[0]
     assert item["task"] == "handover_kitchen"
     assert tuple(item[schema.IMAGE_KEYS[0]].shape) == (3, CAM, CAM)
