@@ -406,7 +406,7 @@ def open_loop_errors(policy_path: Path, dataset_root: Path, frames: int, seed: i
     whether the gripper command differs. Padded actions (past an episode's end) are skipped.
     """
     import torch
-    from lerobot.datasets import LeRobotDataset
+    from lerobot.datasets import LeRobotDataset, LeRobotDatasetMetadata
     from lerobot.datasets.factory import resolve_delta_timestamps
 
     from hclm_lerobot.datasets.schema import GRIPPER_INDICES, POS_SLICES
@@ -414,9 +414,9 @@ def open_loop_errors(policy_path: Path, dataset_root: Path, frames: int, seed: i
 
     controller = AsyncChunkPolicy(policy_path)
     cfg, policy = controller.config, controller.policy
-    meta_ds = LeRobotDataset(f"local/{Path(dataset_root).name}", root=dataset_root)
-    delta = resolve_delta_timestamps(cfg, meta_ds.meta)
-    ds = LeRobotDataset(f"local/{Path(dataset_root).name}", root=dataset_root, delta_timestamps=delta)
+    repo_id = f"local/{Path(dataset_root).name}"
+    delta = resolve_delta_timestamps(cfg, LeRobotDatasetMetadata(repo_id, root=dataset_root))
+    ds = LeRobotDataset(repo_id, root=dataset_root, delta_timestamps=delta)
     rng = np.random.default_rng(seed)
     idx = rng.choice(len(ds), size=min(frames, len(ds)), replace=False)
     generator = torch.Generator().manual_seed(seed)

@@ -128,8 +128,6 @@ class Session:
         self.outcome = Outcome(False, False, None)
         self.last_gripper = np.zeros(2)
         self.tick_log: list[TickInfo] = []
-        self._demo_noise = np.zeros((2, 3))
-        self._demo_noise_rng = np.random.default_rng([cfg.seed, DEMO_NOISE_STREAM])
         self._rng = np.random.default_rng(cfg.seed)
         self.episode_seed = cfg.seed
         self._episode_callbacks: list = []
@@ -244,7 +242,6 @@ class Session:
             self._demo_noise, eps, sigma, self.controller.config.waypoint_dt_s, self.config.demo_noise_tau_s
         )
         return self._demo_noise * self.expert.exploration_weight[:, None]
-
 
     def _evaluate(self) -> Outcome:
         """The episode's outcome after a step, with the success gate of the module docstring."""
