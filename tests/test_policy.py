@@ -220,6 +220,10 @@ def test_registered_and_found_by_naming_convention():
         {"prediction_type": "velocity"},
         {"relative_position_scale_m": 0.0},
         {"relative_position_scale_m": float("nan")},
+        {"action_smoothing_window": 4},  # even
+        {"action_smoothing_window": 0},
+        {"action_smoothing_window": 17},  # > horizon
+        {"action_smoothing_window": 5, "action_smoothing_order": 5},  # order >= window
     ],
 )
 def test_invalid_config_raises(kwargs):
@@ -422,6 +426,47 @@ def test_absolute_parametrisation_still_available(meta, batch):
     assert np.all(np.isfinite(_train(policy, pre, batch, steps=2)))
     policy.reset()
     _assert_valid_actions(post(policy.select_action(pre(_current_observation(batch, 0)))))
+
+
+# --- Chunk smoothing ------------------------------------------------------------------------------
+@pytest.mark.parametrize(("window", "order"), [(5, 2), (7, 2), (9, 3), (15, 4)])
+def test_savgol_matrix_is_scipys_savgol_filter(window, order):
+    from scipy.signal import savgol_filter
+
+    from hclm_lerobot.policies.hclm_diffusion.modeling_hclm_diffusion import savgol_matrix
+
+    S = savgol_matrix(16, window, order)
+    x = np.random.default_rng(window).standard_normal((16, 3))
+    np.testing.assert_allclose(S @ x, savgol_filter(x, window, order, axis=0, mode="interp"), atol=1e-9)
+    t = np.arange(16.0)
+    poly = 0.3 - 0.2 * t + 0.05 * t**order  # degree <= order: passes unchanged, ends included
+    np.testing.assert_allclose(S @ poly, poly, atol=1e-9)
+    np.testing.assert_array_equal(savgol_matrix(16, 1, 0), np.eye(16))
+
+
+def test_smoothed_chunk_is_the_filtered_raw_sample_with_grippers_untouched(meta, batch):
+    """generate_actions = slice(to_absolute(S x)) for positions/quaternions of the raw sample x
+    (scipy's filter as the reference); the gripper entries are the raw ones."""
+    from scipy.signal import savgol_filter
+
+    cfg, policy, pre, _ = _policy_and_processors(meta, use_images=False, action_smoothing_window=7)
+    policy.eval()
+    model = policy.diffusion
+    processed = pre(dict(batch))
+    noise = torch.randn(processed[schema.OBS_STATE].shape[0], cfg.horizon, 16, generator=torch.Generator().manual_seed(3))
+    with torch.no_grad():
+        got = model.generate_actions(processed, noise=noise.clone())
+        raw = model.conditional_sample(noise.shape[0], global_cond=model._prepare_global_conditioning(processed), noise=noise.clone())
+    ref = raw.double().numpy().copy()
+    keep = [i for i in range(16) if i not in schema.GRIPPER_INDICES]
+    ref[..., keep] = savgol_filter(ref[..., keep], 7, cfg.action_smoothing_order, axis=1, mode="interp")
+    start = cfg.n_obs_steps - 1
+    ref = torch.from_numpy(ref[:, start : start + cfg.n_action_steps]).float()
+    expected = model.to_absolute(ref, processed[schema.OBS_STATE])
+    torch.testing.assert_close(got, expected, atol=1e-5, rtol=0)
+    grip = list(schema.GRIPPER_INDICES)
+    torch.testing.assert_close(got[..., grip], raw[:, start : start + cfg.n_action_steps][..., grip], atol=0, rtol=0)
+    assert not torch.allclose(got[..., keep], model.to_absolute(raw, processed[schema.OBS_STATE])[:, start : start + cfg.n_action_steps][..., keep])
 
 
 # --- The real CLI ----------------------------------------------------------------------------------

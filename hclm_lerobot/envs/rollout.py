@@ -142,10 +142,17 @@ class AsyncChunkPolicy:
         latency_ms: artificial inference latency in simulated time [ms].
         device: torch device; None: the checkpoint's if available, else CPU.
         n_action_steps: actions executed per chunk (T_a); None: the checkpoint's.
+        action_smoothing_window: Savitzky-Golay window over each sampled chunk (odd; 1: off);
+            None: the checkpoint's (``HCLMDiffusionConfig.action_smoothing_window``).
     """
 
     def __init__(
-        self, path: str | Path, latency_ms: float = 0.0, device: str | None = None, n_action_steps: int | None = None
+        self,
+        path: str | Path,
+        latency_ms: float = 0.0,
+        device: str | None = None,
+        n_action_steps: int | None = None,
+        action_smoothing_window: int | None = None,
     ) -> None:
         import torch
 
@@ -164,6 +171,8 @@ class AsyncChunkPolicy:
         config.device = device
         if n_action_steps is not None:  # an inference-time choice; the config's own checks apply (ConfigError)
             config = replace(config, n_action_steps=n_action_steps)
+        if action_smoothing_window is not None:  # inference-time too (ConfigError if not odd / too long)
+            config = replace(config, action_smoothing_window=action_smoothing_window)
         self.policy = HCLMDiffusionPolicy.from_pretrained(self.path, config=config)
         self.policy.to(device).eval()
         self.pre, self.post = make_pre_post_processors(

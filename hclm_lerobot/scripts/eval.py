@@ -45,6 +45,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--locomotion", choices=("legged", "ideal"), default="legged")
     p.add_argument("--latency-ms", type=float, default=0.0, help="artificial inference latency [ms, simulated time]")
     p.add_argument("--n-action-steps", type=int, default=None, help="actions executed per chunk, T_a (default: the policy's)")
+    p.add_argument(
+        "--action-smoothing",
+        type=int,
+        default=None,
+        help="Savitzky-Golay window over each sampled chunk, odd (1: off; default: the policy's)",
+    )
     p.add_argument("--max-steps", type=int, default=None, help="end each trial after this many 20 Hz steps (a failure: max_steps)")
     p.add_argument("--camera-size", type=int, default=None, help="wrist image size [px] (default: the policy's; 128)")
     p.add_argument("--device", default=None, help="torch device for the policy (default: the checkpoint's if available, else cpu)")
@@ -82,7 +88,11 @@ def main(argv: list[str] | None = None) -> int:
             frame = args.frame or "BW"
         else:
             controller = AsyncChunkPolicy(
-                args.policy, latency_ms=args.latency_ms, device=args.device, n_action_steps=args.n_action_steps
+                args.policy,
+                latency_ms=args.latency_ms,
+                device=args.device,
+                n_action_steps=args.n_action_steps,
+                action_smoothing_window=args.action_smoothing,
             )
             frame = controller.frame.name
             if args.frame is not None and args.frame != frame:
@@ -138,6 +148,7 @@ def main(argv: list[str] | None = None) -> int:
         "locomotion": args.locomotion,
         "latency_ms": args.latency_ms,
         "n_action_steps": controller.config.n_action_steps if args.policy != EXPERT else None,
+        "action_smoothing_window": controller.config.action_smoothing_window if args.policy != EXPERT else None,
         "latency_steps": delay,
         "steps": [r.steps for r in results],
         "wall_s": round(time.perf_counter() - start, 3),

@@ -82,6 +82,13 @@ class HCLMDiffusionConfig(DiffusionConfig):
     use_images: bool = True
     binarize_gripper: bool = True
     gripper_threshold: float = 0.5
+    # Inference-time smoothing of every sampled chunk over the whole horizon: a Savitzky-Golay
+    # filter (local polynomial fit) of odd window ``action_smoothing_window`` and degree
+    # ``action_smoothing_order`` on the position and quaternion entries (never the grippers);
+    # 1 turns it off. Training is unchanged, so it can be set on any checkpoint
+    # (HCLMDiffusionModel.generate_actions, savgol_matrix).
+    action_smoothing_window: int = 1
+    action_smoothing_order: int = 2
 
     def __post_init__(self) -> None:
         self.frame = Frame.parse(self.frame).name  # "BW" | "W"; ConfigError for anything else
@@ -100,6 +107,11 @@ class HCLMDiffusionConfig(DiffusionConfig):
                 f"{self.n_action_steps=} must be <= {self.horizon=} - {self.n_obs_steps=} + 1: "
                 "the executed actions start at the current observation, the last of the history."
             )
+        w, k = self.action_smoothing_window, self.action_smoothing_order
+        if w < 1 or w % 2 == 0 or w > self.horizon:
+            raise ConfigError(f"{self.action_smoothing_window=} must be odd, in [1, {self.horizon=}] (1: off).")
+        if w > 1 and not 0 <= k < w:
+            raise ConfigError(f"{self.action_smoothing_order=} must lie in [0, {self.action_smoothing_window=}).")
         if self.drop_n_last_frames is None:
             self.drop_n_last_frames = self.horizon - self.n_action_steps - self.n_obs_steps + 1
         if self.drop_n_last_frames < 0:

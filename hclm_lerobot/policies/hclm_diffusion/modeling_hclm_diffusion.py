@@ -16,18 +16,19 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch
 from torch import Tensor
 
 from lerobot.configs import NormalizationMode
 from lerobot.policies.diffusion.modeling_diffusion import DiffusionConditionalUnet1d, DiffusionModel, DiffusionPolicy
 
-from hclm_lerobot.datasets.schema import ACTION, OBS_ENV_STATE, OBS_STATE, POS_SLICES
+from hclm_lerobot.datasets.schema import ACTION, GRIPPER_INDICES, OBS_ENV_STATE, OBS_STATE, POS_SLICES
 from hclm_lerobot.errors import ConfigError, DatasetError
 
 from .configuration_hclm_diffusion import HCLMDiffusionConfig
 
-__all__ = ["HCLMDiffusionModel", "HCLMDiffusionPolicy", "position_affine"]
+__all__ = ["HCLMDiffusionModel", "HCLMDiffusionPolicy", "position_affine", "savgol_matrix"]
 
 # The 6 position entries of a 16-float state/action: robot 1 xyz, robot 2 xyz.
 POSITION_INDICES: tuple[int, ...] = tuple(i for sl in POS_SLICES for i in range(sl.start, sl.stop))
@@ -70,6 +71,29 @@ def position_affine(
     if mode is NormalizationMode.MEAN_STD:
         return get("mean"), get("std") + _EPS
     raise ConfigError(f"relative actions support MIN_MAX, MEAN_STD and IDENTITY normalisation, not {mode.value}.")
+
+
+def savgol_matrix(n: int, window: int, order: int) -> np.ndarray:
+    """The ``(n, n)`` Savitzky-Golay smoothing operator ``S`` (``y = S x`` along a sequence of n).
+
+    Row i fits a polynomial of degree ``order`` by least squares to the ``window`` samples
+    ``j = a_i .. a_i + window - 1``, ``a_i = clip(i - window // 2, 0, n - window)`` (centred, shifted
+    inwards at both ends), and evaluates it at i:
+    ``S[i, a_i:a_i + window] = e_0^T (V^T V)^{-1} V^T`` with ``V[r, c] = (a_i + r - i)^c``.
+    A polynomial of degree <= ``order`` passes unchanged; ``window = 1`` is the identity.
+    (scipy's ``savgol_filter(..., mode="interp")`` is the same operator.)
+    """
+    if not (1 <= window <= n and window % 2 == 1):
+        raise ConfigError(f"{window=} must be odd and in [1, {n}].")
+    if window > 1 and not 0 <= order < window:
+        raise ConfigError(f"{order=} must lie in [0, {window=}).")
+    S = np.zeros((n, n))
+    for i in range(n):
+        a = min(max(i - window // 2, 0), n - window)
+        x = np.arange(a, a + window, dtype=float) - i
+        V = np.vander(x, order + 1, increasing=True)
+        S[i, a:a + window] = np.linalg.pinv(V)[0]
+    return S
 
 
 class HCLMDiffusionModel(DiffusionModel):
@@ -120,6 +144,16 @@ class HCLMDiffusionModel(DiffusionModel):
                 enc = self.rgb_encoder[0] if config.use_separate_rgb_encoder_per_camera else self.rgb_encoder
                 dim += enc.feature_dim * len(config.image_features)
             self.unet = DiffusionConditionalUnet1d(config, global_cond_dim=dim * config.n_obs_steps)
+        smooth = torch.tensor(
+            savgol_matrix(config.horizon, config.action_smoothing_window, config.action_smoothing_order),
+            dtype=torch.float32,
+        )
+        self.register_buffer("smoothing", smooth, persistent=False)
+        self.register_buffer(
+            "smoothed_index",
+            torch.tensor([i for i in range(config.action_feature.shape[0]) if i not in GRIPPER_INDICES]),
+            persistent=False,
+        )
 
     def set_position_stats(self, stats: dict[str, dict[str, Any]]) -> None:
         """Store the position statistics of ``observation.state``, ``action`` and (with object-relative
@@ -188,8 +222,30 @@ class HCLMDiffusionModel(DiffusionModel):
             batch = {**batch, ACTION: self.to_relative(batch[ACTION], batch[OBS_STATE])}
         return super().compute_loss(batch)
 
+    def smooth(self, chunk: Tensor) -> Tensor:
+        """``(B, H, 16)`` -> the chunk with ``S`` (:func:`savgol_matrix`) applied along H to every
+        position and quaternion entry, ``x'[:, :, c] = S x[:, :, c]``; grippers unchanged.
+
+        Linear, so it commutes with the per-entry affine normalisation and the residual positions.
+        """
+        if self.config.action_smoothing_window == 1:
+            return chunk
+        out = chunk.clone()
+        idx = self.smoothed_index
+        out[..., idx] = torch.einsum("ij,bjc->bic", self.smoothing.to(chunk.dtype), chunk[..., idx])
+        return out
+
     def generate_actions(self, batch: dict[str, Tensor], noise: Tensor | None = None) -> Tensor:
-        actions = super().generate_actions(batch, noise=noise)
+        """LeRobot's ``generate_actions`` with the whole sampled horizon smoothed (:meth:`smooth`)
+        before the ``n_action_steps`` from the current observation are cut out, and, with
+        relative actions, the residual positions turned back into absolute ones."""
+        batch_size, n_obs_steps = batch[OBS_STATE].shape[:2]
+        if n_obs_steps != self.config.n_obs_steps:
+            raise ConfigError(f"the batch holds {n_obs_steps} observation steps; the policy reads {self.config.n_obs_steps}.")
+        global_cond = self._prepare_global_conditioning(batch)
+        actions = self.smooth(self.conditional_sample(batch_size, global_cond=global_cond, noise=noise))
+        start = n_obs_steps - 1
+        actions = actions[:, start:start + self.config.n_action_steps]
         if self.config.relative_actions:
             actions = self.to_absolute(actions, batch[OBS_STATE])
         return actions
