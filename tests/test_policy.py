@@ -224,6 +224,8 @@ def test_registered_and_found_by_naming_convention():
         {"action_smoothing_window": 0},
         {"action_smoothing_window": 17},  # > horizon
         {"action_smoothing_window": 5, "action_smoothing_order": 5},  # order >= window
+        {"ema_power": 0.0},
+        {"ema_max_decay": 1.0},
     ],
 )
 def test_invalid_config_raises(kwargs):
@@ -469,6 +471,62 @@ def test_smoothed_chunk_is_the_filtered_raw_sample_with_grippers_untouched(meta,
     assert not torch.allclose(got[..., keep], model.to_absolute(raw, processed[schema.OBS_STATE])[:, start : start + cfg.n_action_steps][..., keep])
 
 
+# --- Weight averaging (EMA) --------------------------------------------------------------------------
+def test_ema_update_is_the_stated_recursion(meta):
+    """theta_ema <- d_k theta_ema + (1 - d_k) theta with d_k = min(max, 1 - (1 + k)^-power), in float64."""
+    _, policy, _, _ = _policy_and_processors(meta, use_images=False, use_ema=True, ema_power=0.75, ema_max_decay=0.5)
+    theta = next(policy.diffusion.parameters())
+    avg = next(policy.diffusion_ema.parameters())
+    assert not avg.requires_grad and all(a is not b for a, b in zip(policy.get_optim_params(), policy.diffusion_ema.parameters()))
+    expected = avg.detach().double().clone()
+    for k in range(4):
+        with torch.no_grad():
+            theta.add_(1.0 + k)  # new "trained" weights
+        policy.update()
+        decay = min(0.5, 1.0 - (1.0 + k) ** -0.75)  # 0 (a copy), 0.405, then clamped at 0.5
+        expected = decay * expected + (1.0 - decay) * theta.detach().double()
+        torch.testing.assert_close(avg.detach().double(), expected, atol=1e-6, rtol=0)
+    assert int(policy.ema_updates) == 4
+
+
+def test_ema_policy_samples_with_the_average_and_keeps_it_through_save_and_load(meta, batch, tmp_path):
+    cfg, policy, pre, post = _policy_and_processors(meta, use_images=False, use_ema=True)
+    obs = _current_observation(batch, 5)
+    noise = torch.randn(1, cfg.horizon, 16, generator=torch.Generator().manual_seed(1))
+    assert policy.sampling_model is policy.diffusion  # never updated: the trained weights
+    torch.manual_seed(0)
+    opt = torch.optim.Adam(policy.get_optim_params(), lr=1e-2)
+    policy.train()
+    for _ in range(3):
+        loss, _ = policy.forward(pre(dict(batch)))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        policy.update()
+    policy.eval()
+    assert policy.sampling_model is policy.diffusion_ema
+    processed = pre({k: v[5:6] for k, v in batch.items() if k.startswith("observation.") and not k.endswith("_is_pad")})
+    with torch.no_grad():
+        chunk = policy.predict_action_chunk(processed, noise=noise.clone())
+        from_avg = policy.diffusion_ema.generate_actions(processed, noise=noise.clone())
+        from_trained = policy.diffusion.generate_actions(processed, noise=noise.clone())
+    torch.testing.assert_close(chunk, from_avg, atol=0, rtol=0)
+    assert not torch.allclose(chunk, from_trained)
+
+    policy.save_pretrained(tmp_path)
+    pre.save_pretrained(tmp_path)
+    post.save_pretrained(tmp_path)
+    loaded = HCLMDiffusionPolicy.from_pretrained(tmp_path)
+    assert int(loaded.ema_updates) == 3
+    loaded_pre, loaded_post = make_pre_post_processors(loaded.config, pretrained_path=str(tmp_path))
+    outputs = []
+    for p, pr, po in ((policy, pre, post), (loaded, loaded_pre, loaded_post)):
+        p.eval()
+        p.reset()
+        outputs.append(po(p.select_action(pr(dict(obs)), noise=noise.clone())))
+    torch.testing.assert_close(outputs[0], outputs[1], atol=0, rtol=0)
+
+
 # --- The real CLI ----------------------------------------------------------------------------------
 def test_lerobot_train_cli_writes_a_loadable_checkpoint(dataset_root, tmp_path):
     """`lerobot-train --policy.type=hclm_diffusion` (plugin loaded by discover_packages_path)."""
@@ -481,6 +539,7 @@ def test_lerobot_train_cli_writes_a_loadable_checkpoint(dataset_root, tmp_path):
         "--policy.device=cpu",
         "--policy.push_to_hub=false",
         "--policy.down_dims=[32,64]",
+        "--policy.use_ema=true",
         "--dataset.repo_id=local/hclm_tiny",
         f"--dataset.root={dataset_root}",
         "--dataset.video_backend=pyav",
@@ -503,6 +562,7 @@ def test_lerobot_train_cli_writes_a_loadable_checkpoint(dataset_root, tmp_path):
     assert config["type"] == "hclm_diffusion" and config["use_images"] is False
     assert config["down_dims"] == [32, 64]
     policy = HCLMDiffusionPolicy.from_pretrained(model_dir)
+    assert int(policy.ema_updates) == 2  # lerobot-train called policy.update() after each step
     _, post = make_pre_post_processors(policy.config, pretrained_path=str(model_dir))
     assert [s.__class__.__name__ for s in post.steps][-2:] == [
         "HCLMNormalizeQuaternionsProcessorStep",

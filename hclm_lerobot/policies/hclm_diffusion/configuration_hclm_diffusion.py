@@ -89,6 +89,13 @@ class HCLMDiffusionConfig(DiffusionConfig):
     # (HCLMDiffusionModel.generate_actions, savgol_matrix).
     action_smoothing_window: int = 1
     action_smoothing_order: int = 2
+    # Exponential moving average of the weights (as in Chi et al.'s Diffusion Policy): after
+    # optimiser step k = 0, 1, ... (``lerobot-train`` calls ``policy.update()``)
+    # theta_ema <- d_k theta_ema + (1 - d_k) theta, d_k = min(ema_max_decay, 1 - (1 + k) ** -ema_power),
+    # and sampling uses theta_ema (HCLMDiffusionPolicy.update).
+    use_ema: bool = False
+    ema_power: float = 0.75
+    ema_max_decay: float = 0.9999
 
     def __post_init__(self) -> None:
         self.frame = Frame.parse(self.frame).name  # "BW" | "W"; ConfigError for anything else
@@ -107,6 +114,10 @@ class HCLMDiffusionConfig(DiffusionConfig):
                 f"{self.n_action_steps=} must be <= {self.horizon=} - {self.n_obs_steps=} + 1: "
                 "the executed actions start at the current observation, the last of the history."
             )
+        if not 0.0 < self.ema_power <= 1.0:
+            raise ConfigError(f"{self.ema_power=} must lie in (0, 1].")
+        if not 0.0 <= self.ema_max_decay < 1.0:
+            raise ConfigError(f"{self.ema_max_decay=} must lie in [0, 1).")
         w, k = self.action_smoothing_window, self.action_smoothing_order
         if w < 1 or w % 2 == 0 or w > self.horizon:
             raise ConfigError(f"{self.action_smoothing_window=} must be odd, in [1, {self.horizon=}] (1: off).")

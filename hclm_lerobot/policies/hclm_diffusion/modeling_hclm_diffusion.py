@@ -14,6 +14,7 @@ Always run the model between the preprocessor and postprocessor made by
 
 from __future__ import annotations
 
+import copy
 from typing import Any
 
 import numpy as np
@@ -21,6 +22,7 @@ import torch
 from torch import Tensor
 
 from lerobot.configs import NormalizationMode
+from lerobot.utils.constants import OBS_IMAGES
 from lerobot.policies.diffusion.modeling_diffusion import DiffusionConditionalUnet1d, DiffusionModel, DiffusionPolicy
 
 from hclm_lerobot.datasets.schema import ACTION, GRIPPER_INDICES, OBS_ENV_STATE, OBS_STATE, POS_SLICES
@@ -277,3 +279,47 @@ class HCLMDiffusionPolicy(DiffusionPolicy):
             from .processor_hclm_diffusion import frame_dataset_stats
 
             self.diffusion.set_position_stats(frame_dataset_stats(config, dataset_stats))
+        # The averaged copy (config.use_ema): not optimised (get_optim_params returns self.diffusion's
+        # parameters), saved with the weights; ema_updates == 0 (never updated, or a checkpoint saved
+        # without it) samples with the trained weights themselves.
+        self.diffusion_ema: HCLMDiffusionModel | None = None
+        if config.use_ema:
+            self.diffusion_ema = copy.deepcopy(self.diffusion).requires_grad_(False)
+            self.register_buffer("ema_updates", torch.zeros((), dtype=torch.long))
+
+    @property
+    def sampling_model(self) -> HCLMDiffusionModel:
+        """The model that generates actions: the weight average once it has been updated."""
+        if self.diffusion_ema is not None and int(self.ema_updates) > 0:
+            return self.diffusion_ema
+        return self.diffusion
+
+    @torch.no_grad()
+    def update(self) -> None:
+        """One EMA step (``lerobot-train`` calls it after every optimiser step; no-op without EMA):
+        ``theta_ema <- d theta_ema + (1 - d) theta``, ``d = min(ema_max_decay, 1 - (1 + k) ** -ema_power)``
+        at update k (so the first update copies the weights); buffers are copied."""
+        if self.diffusion_ema is None:
+            return
+        k = int(self.ema_updates)
+        decay = min(self.config.ema_max_decay, 1.0 - (1.0 + k) ** -self.config.ema_power)
+        for avg, theta in zip(self.diffusion_ema.parameters(), self.diffusion.parameters(), strict=True):
+            avg.mul_(decay).add_(theta.detach(), alpha=1.0 - decay)
+        for avg, buf in zip(self.diffusion_ema.buffers(), self.diffusion.buffers(), strict=True):
+            avg.copy_(buf)
+        self.ema_updates += 1
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor], noise: Tensor | None = None) -> Tensor:
+        """LeRobot's ``predict_action_chunk`` (online from the queues, or offline from a batch), sampled
+        by :attr:`sampling_model`."""
+        if any(len(q) > 0 for q in self._queues.values()):
+            batch = {k: torch.stack(list(self._queues[k]), dim=1) for k in batch if k in self._queues}
+        else:
+            batch = dict(batch)
+            if self.config.image_features:
+                for key in self.config.image_features:
+                    if batch[key].ndim == 4:
+                        batch[key] = batch[key].unsqueeze(1)
+                batch[OBS_IMAGES] = torch.stack([batch[key] for key in self.config.image_features], dim=-4)
+        return self.sampling_model.generate_actions(batch, noise=noise)
