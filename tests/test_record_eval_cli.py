@@ -199,7 +199,7 @@ def test_eval_policy_checkpoint_with_latency_and_rerun(checkpoint, workdir):
     cmd = [
         str(BIN / "hclm-eval"), "--task", "handover_kitchen", "--orientation", "arbitrary", "--policy", str(checkpoint),
         "--trials", "1", "--seed", "7", "--locomotion", "ideal", "--max-steps", "12", "--latency-ms", "100",
-        "--camera-size", str(CAM), "--rerun", str(rrd), "--json",
+        "--camera-size", str(CAM), "--rerun", str(rrd), "--action-smoothing", "5", "--json",
     ]  # fmt: skip
     out = _run(cmd, workdir)
     assert out.returncode == 0, out.stderr[-4000:]
@@ -211,6 +211,8 @@ def test_eval_policy_checkpoint_with_latency_and_rerun(checkpoint, workdir):
     assert sum(result["failures"].values()) + result["successes"] == 1
     # Two chunks at least: requested at 0 and 6 (n_action_steps 8 - 2 steps of latency).
     assert result["inference_ms"] is not None and result["steps"][0] <= 12
+    assert result["action_smoothing_window"] == 5
+    assert [d["seed"] for d in result["trial_details"]] == [7]
 
     import rerun as rr
 
@@ -226,6 +228,44 @@ def test_eval_expert_in_process(capsys):
                           "--locomotion", "ideal", "--max-steps", "4", "--json"]) == 0  # fmt: skip
     result = _last_json(capsys.readouterr().out)
     assert result["policy"] == "expert" and result["seeds"] == [1, 2] and result["failures"] == {"max_steps": 2}
+
+
+def test_eval_trial_details_show_the_experts_two_holding_grasps(capsys):
+    """The expert's carrying grasp: two closes, both on the rod, nothing knocked before it."""
+    assert eval_cli.main(["--task", "carrying", "--policy", "expert", "--trials", "1", "--seed", "3",
+                          "--locomotion", "ideal", "--max-steps", "140", "--json"]) == 0  # fmt: skip
+    detail = _last_json(capsys.readouterr().out)["trial_details"][0]
+    assert sorted(c["robot"] for c in detail["closes"]) == [0, 1], detail
+    assert all(c["holding"] for c in detail["closes"]), detail
+    assert detail["prop_shift_before_grasp_m"] < 0.005 and detail["longest_still_s"] > 0.0
+
+
+def test_trial_events_flag_an_empty_close_a_knocked_prop_and_a_stall():
+    from types import SimpleNamespace
+
+    from hclm_lerobot.envs.rollout import CLOSE_CHECK_S, TrialEvents
+
+    dt = 0.05
+    ev = TrialEvents(n_props=1, dt_s=dt)
+    prop = np.array([0.5, 0.0, 0.4, 1.0, 0.0, 0.0, 0.0, 9.0, 9.0, 9.0, 1.0, 0.0, 0.0, 0.0])  # prop, then a target
+    ee = np.zeros((2, 3))
+    for k in range(40):
+        t = k * dt
+        env = prop.copy()
+        if t >= 0.5:
+            env[0] += 0.05  # knocked 5 cm along x before the close at 1.0 s (the target never moves)
+        moving = t < 0.5
+        if moving:
+            ee = ee + 0.02  # 0.4 m/s, then still from 0.5 s on
+        closing = t >= 1.0
+        opening = np.array([0.014, 0.0]) if t >= 1.0 + 0.1 else np.array([0.04, 0.04])  # robot 2 closes on nothing
+        obs = SimpleNamespace(ee_pos=ee.copy(), env_state=env, gripper_opening_m=opening)
+        ev.observe(t, obs, np.array([1.0, 1.0]) if closing else np.zeros(2))
+    d = ev.as_dict()
+    assert [(c["robot"], c["holding"], c["t_s"]) for c in d["closes"]] == [(0, True, 1.0), (1, False, 1.0)]
+    assert d["prop_shift_before_grasp_m"] == pytest.approx(0.05)
+    assert d["longest_still_s"] == pytest.approx(39 * dt - 0.5 + dt, abs=1e-9)  # still from the step after 0.45 s
+    assert CLOSE_CHECK_S < 39 * dt - 1.0
 
 
 @pytest.mark.parametrize(

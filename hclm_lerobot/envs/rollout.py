@@ -41,6 +41,7 @@ __all__ = [
     "ChunkSchedule",
     "Controller",
     "ExpertController",
+    "TrialEvents",
     "TrialResult",
     "latency_steps",
     "resolve_checkpoint",
@@ -49,6 +50,10 @@ __all__ = [
 
 POLICY_PERIOD_MS = 50.0  # one action per 50 ms (20 Hz)
 MAX_STEPS_REASON = "max_steps"  # failure reason of a trial cut by max_steps
+# Trial events (TrialEvents): a close is judged this long after its command, by the measured opening.
+CLOSE_CHECK_S = 0.25
+EMPTY_GRIPPER_M = 0.002  # fingers closer than this met nothing (the props are >= 1.2 cm thick)
+STILL_SPEED_M_S = 0.01  # both EEs slower than this: "still"
 
 
 def latency_steps(latency_ms: float, period_ms: float = POLICY_PERIOD_MS) -> int:
@@ -268,6 +273,63 @@ class AsyncChunkPolicy:
         self._executor.shutdown(wait=True, cancel_futures=True)
 
 
+class TrialEvents:
+    """What happened in a trial, for failure analysis (``hclm-eval --json``: ``trial_details``).
+
+    * ``closes``: every gripper close command, ``{"t_s", "robot", "holding"}``; ``holding`` says whether
+      the measured opening ``CLOSE_CHECK_S`` later is above ``EMPTY_GRIPPER_M`` (something between the
+      fingers; None if the episode ended first);
+    * ``prop_shift_before_grasp_m``: how far the task's props had moved from their start when the
+      first close was commanded (a prop knocked during the approach);
+    * ``longest_still_s``: the longest stretch in which both EEs moved slower than ``STILL_SPEED_M_S``
+      (a stalled policy; the experts' longest is the final hold).
+    """
+
+    def __init__(self, n_props: int, dt_s: float) -> None:
+        self.n_props, self.dt_s = n_props, dt_s
+        self.closes: list[dict] = []
+        self._pending: list[dict] = []
+        self._prev_cmd = np.zeros(2)
+        self._prev_ee: np.ndarray | None = None
+        self._props0: np.ndarray | None = None
+        self.prop_shift_before_grasp_m: float | None = None
+        self._still = 0.0
+        self.longest_still_s = 0.0
+
+    def _props(self, obs) -> np.ndarray:
+        return np.asarray(obs.env_state, dtype=float).reshape(-1, 7)[: self.n_props, :3]
+
+    def observe(self, t_s: float, obs, command: np.ndarray) -> None:
+        """Record the observation of time ``t_s`` and the gripper command sent after it."""
+        props = self._props(obs)
+        if self._props0 is None:
+            self._props0 = props
+        for ev in [e for e in self._pending if t_s >= e["t_s"] + CLOSE_CHECK_S - 1e-9]:
+            ev["holding"] = bool(obs.gripper_opening_m[ev["robot"]] > EMPTY_GRIPPER_M)
+            self._pending.remove(ev)
+        closed = np.asarray(command) > 0.5
+        for i in np.flatnonzero(closed & ~(self._prev_cmd > 0.5)):
+            if self.prop_shift_before_grasp_m is None:
+                self.prop_shift_before_grasp_m = float(np.linalg.norm(props - self._props0, axis=1).max(initial=0.0))
+            ev = {"t_s": round(float(t_s), 3), "robot": int(i), "holding": None}
+            self.closes.append(ev)
+            self._pending.append(ev)
+        self._prev_cmd = np.asarray(command, dtype=float).copy()
+        ee = np.asarray(obs.ee_pos, dtype=float)
+        if self._prev_ee is not None:
+            speed = np.linalg.norm(ee - self._prev_ee, axis=1).max() / self.dt_s
+            self._still = self._still + self.dt_s if speed < STILL_SPEED_M_S else 0.0
+            self.longest_still_s = max(self.longest_still_s, self._still)
+        self._prev_ee = ee
+
+    def as_dict(self) -> dict:
+        return {
+            "closes": self.closes,
+            "prop_shift_before_grasp_m": None if self.prop_shift_before_grasp_m is None else round(self.prop_shift_before_grasp_m, 4),
+            "longest_still_s": round(self.longest_still_s, 3),
+        }
+
+
 @dataclass(frozen=True)
 class TrialResult:
     seed: int
@@ -276,6 +338,7 @@ class TrialResult:
     steps: int
     sim_time_s: float
     wall_s: float
+    events: dict | None = None  # TrialEvents.as_dict()
 
 
 def run_trial(session, controller: Controller, seed: int, max_steps: int | None = None, logger=None, log_prefix: str = "") -> TrialResult:
@@ -289,11 +352,13 @@ def run_trial(session, controller: Controller, seed: int, max_steps: int | None 
     controller.begin(session, seed)
     render = controller.needs_images or logger is not None
     ticks = session.controller.config.ticks_per_waypoint
+    events = TrialEvents(len(session.scenario.env_state_props), session.controller.config.waypoint_dt_s)
     step = 0
     while not session.outcome.done and (max_steps is None or step < max_steps):
         t_obs = session.time_s
         obs = session.observe(render=render)
         targets = controller.act(session, step, obs)
+        events.observe(t_obs, obs, targets.gripper)
         if logger is not None:
             props = {p: session.scene.prop_pose(p) for p in session.scenario.env_state_props}
             logger.log_step(t_obs, obs, targets, props=props, prefix=log_prefix)
@@ -311,4 +376,6 @@ def run_trial(session, controller: Controller, seed: int, max_steps: int | None 
         success, reason = bool(outcome.success), (None if outcome.success else outcome.reason)
     else:
         success, reason = False, MAX_STEPS_REASON
-    return TrialResult(int(seed), success, reason, step, float(session.time_s), time.perf_counter() - start)
+    return TrialResult(
+        int(seed), success, reason, step, float(session.time_s), time.perf_counter() - start, events.as_dict()
+    )

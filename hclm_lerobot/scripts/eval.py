@@ -152,6 +152,8 @@ def main(argv: list[str] | None = None) -> int:
         "latency_steps": delay,
         "steps": [r.steps for r in results],
         "wall_s": round(time.perf_counter() - start, 3),
+        # per trial: seed, outcome and what happened (closes, a prop knocked before the grasp, stalls)
+        "trial_details": [{"seed": r.seed, "success": r.success, "reason": r.reason, **(r.events or {})} for r in results],
     }
     if args.policy != EXPERT:
         result["inference_ms"] = _percentiles(controller.stats.inference_ms)
