@@ -240,6 +240,23 @@ def test_eval_trial_details_show_the_experts_two_holding_grasps(capsys):
     assert detail["prop_shift_before_grasp_m"] < 0.005 and detail["longest_still_s"] > 0.0
 
 
+def test_failure_modes_count_failed_trials_only():
+    from hclm_lerobot.envs.rollout import TrialResult
+
+    def trial(success, closes=(), shift=None, still=0.0):
+        ev = {"closes": [{"t_s": 1.0, "robot": r, "holding": h} for r, h in closes],
+              "prop_shift_before_grasp_m": shift, "longest_still_s": still}
+        return TrialResult(0, success, None if success else "drop", 10, 0.5, 0.1, ev)
+
+    results = [
+        trial(True, [(0, False)], 0.5, 9.0),  # a success counts for nothing
+        trial(False, [(0, True), (1, False)], 0.001, 0.5),  # missed grasp
+        trial(False, [], None, 4.0),  # stalled before any close
+        trial(False, [(0, True), (1, None)], 0.03, 3.0),  # knocked, and stalled
+    ]
+    assert eval_cli.failure_modes(results) == {"missed_grasp": 1, "prop_knocked_before_grasp": 1, "stalled": 2}
+
+
 def test_trial_events_flag_an_empty_close_a_knocked_prop_and_a_stall():
     from types import SimpleNamespace
 

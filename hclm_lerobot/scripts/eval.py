@@ -154,6 +154,7 @@ def main(argv: list[str] | None = None) -> int:
         "wall_s": round(time.perf_counter() - start, 3),
         # per trial: seed, outcome and what happened (closes, a prop knocked before the grasp, stalls)
         "trial_details": [{"seed": r.seed, "success": r.success, "reason": r.reason, **(r.events or {})} for r in results],
+        "failure_modes": failure_modes(results),
     }
     if args.policy != EXPERT:
         result["inference_ms"] = _percentiles(controller.stats.inference_ms)
@@ -162,6 +163,27 @@ def main(argv: list[str] | None = None) -> int:
         result["rerun"] = str(args.rerun)
     emit(result, args.json)
     return 0
+
+
+# failure_modes: a prop moved this far before the first close was knocked; a stall is this long.
+KNOCKED_PROP_M = 0.02
+STALL_S = 3.0
+
+
+def failure_modes(results) -> dict[str, int]:
+    """Counts over the *failed* trials (one trial may show several): ``missed_grasp`` (a close
+    with nothing between the fingers), ``prop_knocked_before_grasp`` (a prop moved more than
+    ``KNOCKED_PROP_M`` before the first close), ``stalled`` (both EEs still for ``STALL_S`` or more)."""
+    counts = {"missed_grasp": 0, "prop_knocked_before_grasp": 0, "stalled": 0}
+    for r in results:
+        ev = r.events
+        if r.success or not ev:
+            continue
+        counts["missed_grasp"] += any(c["holding"] is False for c in ev["closes"])
+        shift = ev["prop_shift_before_grasp_m"]
+        counts["prop_knocked_before_grasp"] += shift is not None and shift > KNOCKED_PROP_M
+        counts["stalled"] += ev["longest_still_s"] >= STALL_S
+    return counts
 
 
 if __name__ == "__main__":
