@@ -271,9 +271,10 @@ def test_trial_events_flag_an_empty_close_a_knocked_prop_and_a_stall():
         env = prop.copy()
         if t >= 0.5:
             env[0] += 0.05  # knocked 5 cm along x before the close at 1.0 s (the target never moves)
-        moving = t < 0.5
-        if moving:
-            ee = ee + 0.02  # 0.4 m/s, then still from 0.5 s on
+        if t < 0.5:
+            ee = ee + 0.02  # 0.4 m/s, then still (within 1 cm: sway) from 0.5 s on
+        else:
+            ee = np.full((2, 3), 0.2) + 0.005 * (-1) ** k
         closing = t >= 1.0
         opening = np.array([0.014, 0.0]) if t >= 1.0 + 0.1 else np.array([0.04, 0.04])  # robot 2 closes on nothing
         obs = SimpleNamespace(ee_pos=ee.copy(), env_state=env, gripper_opening_m=opening)
@@ -281,7 +282,7 @@ def test_trial_events_flag_an_empty_close_a_knocked_prop_and_a_stall():
     d = ev.as_dict()
     assert [(c["robot"], c["holding"], c["t_s"]) for c in d["closes"]] == [(0, True, 1.0), (1, False, 1.0)]
     assert d["prop_shift_before_grasp_m"] == pytest.approx(0.05)
-    assert d["longest_still_s"] == pytest.approx(39 * dt - 0.5 + dt, abs=1e-9)  # still from the step after 0.45 s
+    assert d["longest_still_s"] == pytest.approx(39 * dt - 0.45, abs=1e-9)  # arrived at 0.45 s, still to 1.95 s
     assert CLOSE_CHECK_S < 39 * dt - 1.0
 
 

@@ -53,7 +53,7 @@ MAX_STEPS_REASON = "max_steps"  # failure reason of a trial cut by max_steps
 # Trial events (TrialEvents): a close is judged this long after its command, by the measured opening.
 CLOSE_CHECK_S = 0.25
 EMPTY_GRIPPER_M = 0.002  # fingers closer than this met nothing (the props are >= 1.2 cm thick)
-STILL_SPEED_M_S = 0.01  # both EEs slower than this: "still"
+STILL_RADIUS_M = 0.02  # both EEs within this of where they were: "still" (gait sway and jitter are smaller)
 
 
 def latency_steps(latency_ms: float, period_ms: float = POLICY_PERIOD_MS) -> int:
@@ -281,8 +281,8 @@ class TrialEvents:
       fingers; None if the episode ended first);
     * ``prop_shift_before_grasp_m``: how far the task's props had moved from their start when the
       first close was commanded (a prop knocked during the approach);
-    * ``longest_still_s``: the longest stretch in which both EEs moved slower than ``STILL_SPEED_M_S``
-      (a stalled policy; the experts' longest is the final hold).
+    * ``longest_still_s``: the longest stretch in which both EEs stayed within ``STILL_RADIUS_M`` of
+      where they were at its start (a stalled policy; the expert's longest is its final hold).
     """
 
     def __init__(self, n_props: int, dt_s: float) -> None:
@@ -290,7 +290,7 @@ class TrialEvents:
         self.closes: list[dict] = []
         self._pending: list[dict] = []
         self._prev_cmd = np.zeros(2)
-        self._prev_ee: np.ndarray | None = None
+        self._anchor_ee: np.ndarray | None = None
         self._props0: np.ndarray | None = None
         self.prop_shift_before_grasp_m: float | None = None
         self._still = 0.0
@@ -316,11 +316,11 @@ class TrialEvents:
             self._pending.append(ev)
         self._prev_cmd = np.asarray(command, dtype=float).copy()
         ee = np.asarray(obs.ee_pos, dtype=float)
-        if self._prev_ee is not None:
-            speed = np.linalg.norm(ee - self._prev_ee, axis=1).max() / self.dt_s
-            self._still = self._still + self.dt_s if speed < STILL_SPEED_M_S else 0.0
+        if self._anchor_ee is not None and np.linalg.norm(ee - self._anchor_ee, axis=1).max() <= STILL_RADIUS_M:
+            self._still += self.dt_s
             self.longest_still_s = max(self.longest_still_s, self._still)
-        self._prev_ee = ee
+        else:  # moved away (or the first step): a new stretch starts here
+            self._anchor_ee, self._still = ee, 0.0
 
     def as_dict(self) -> dict:
         return {
