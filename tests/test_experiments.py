@@ -87,6 +87,32 @@ def test_table1_rerun_reuses_data_and_policies(table1_quick):
 
 
 @pytest.mark.timeout(1500)
+def test_table1_bw_only_with_ema_on_the_same_data(table1_quick, tmp_path):
+    """--frames BW --ema: one BW policy, trained with weight averaging (every step), W cells absent."""
+    import shutil
+
+    _, out = table1_quick
+    shutil.copytree(out / "data", tmp_path / "data")
+    res = _run(["table1", "--tasks", "carrying", "--locomotion", "ideal", "--reuse-data", "--frames", "BW", "--ema"],
+               tmp_path, timeout=1400)
+    assert {(c["frame"], c["orientation"]) for c in res["cells"]} == {("BW", "nominal"), ("BW", "arbitrary")}
+    assert "| carrying | — | — |" in res["table_markdown"]
+    assert all(set(c["failure_modes"]) == {"missed_grasp", "prop_knocked_before_grasp", "stalled"} for c in res["cells"])
+    from hclm_lerobot.policies.hclm_diffusion.modeling_hclm_diffusion import HCLMDiffusionPolicy
+
+    policy = HCLMDiffusionPolicy.from_pretrained(tmp_path / "policies" / "carrying_BW" / "checkpoints" / "last" / "pretrained_model")
+    assert policy.config.use_ema and int(policy.ema_updates) == 2  # --quick trains 2 steps
+
+
+def test_table1_rejects_unknown_frames(tmp_path):
+    out = subprocess.run(
+        [sys.executable, "-m", "hclm_lerobot.scripts.experiment", "table1", "--frames", "BW,world", "--quick",
+         "--output-dir", str(tmp_path)], capture_output=True, text=True, timeout=300,
+    )
+    assert out.returncode != 0 and "--frames" in out.stderr
+
+
+@pytest.mark.timeout(1500)
 def test_latency_quick(table1_quick, tmp_path):
     """The latency sweep evaluates a checkpoint at the first and last latency and draws the curve."""
     _, out = table1_quick

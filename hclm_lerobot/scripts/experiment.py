@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from hclm_lerobot.errors import ConfigError
 from hclm_lerobot.scripts._cli import emit
 
 
@@ -472,6 +473,7 @@ def _train_table1_policy(args, task: str, frame: str, root: Path, run_dir: Path)
         f"--save_freq={args.train_steps}", "--log_freq=100", f"--seed={args.seed}",
         f"--policy.scheduler_warmup_steps={min(500, args.train_steps // 10)}",
         f"--policy.prediction_type={args.prediction_type}", f"--policy.optimizer_lr={args.lr}",
+        f"--policy.use_ema={'true' if args.ema else 'false'}",
     ], threads=args.threads, parse_json=False)
 
 
@@ -496,6 +498,7 @@ def _table1_frame(args, task: str, frame: str, root: Path) -> list[dict]:
         ], threads=args.threads)
         cells.append({"task": task, "frame": frame, "orientation": orientation, "successes": res["successes"],
                       "trials": res["trials"], "failures": res.get("failures", {}), "seeds": res.get("seeds"),
+                      "failure_modes": res.get("failure_modes"),
                       "train_wall_s": round(train_s, 1), "eval_wall_s": res.get("wall_s")})
     return cells
 
@@ -505,6 +508,9 @@ def run_table1(args) -> dict:
 
     out = args.output_dir
     tasks = args.tasks.split(",")
+    frames = tuple(f.strip() for f in args.frames.split(","))
+    if not frames or any(f not in ("W", "BW") for f in frames) or len(set(frames)) != len(frames):
+        raise ConfigError(f"--frames {args.frames!r}: give W, BW or both (comma-separated).")
     cells, demos = [], {}
     for task in tasks:
         root = out / "data" / task
@@ -519,12 +525,13 @@ def run_table1(args) -> dict:
             demos[task] = json.loads((root / "meta" / "info.json").read_text())["total_episodes"]
         # W and BW train and evaluate side by side (one process each; --jobs 1 runs them in turn).
         with ThreadPoolExecutor(max_workers=args.jobs) as pool:
-            for frame_cells in pool.map(lambda f: _table1_frame(args, task, f, root), ("W", "BW")):
+            for frame_cells in pool.map(lambda f: _table1_frame(args, task, f, root), frames):
                 cells += [{**c, "demos": demos[task]} for c in frame_cells]
     lines = ["| task | W nominal | W arbitrary | BW nominal | BW arbitrary |", "|---|---|---|---|---|"]
     for task in tasks:
         row = {(c["frame"], c["orientation"]): f"{c['successes']}/{c['trials']}" for c in cells if c["task"] == task}
-        lines.append(f"| {task} | {row[('W','nominal')]} | {row[('W','arbitrary')]} | {row[('BW','nominal')]} | {row[('BW','arbitrary')]} |")
+        cols = [row.get((f, o), "—") for f in ("W", "BW") for o in ("nominal", "arbitrary")]
+        lines.append(f"| {task} | " + " | ".join(cols) + " |")
     table = "\n".join(lines)
     out.mkdir(parents=True, exist_ok=True)
     (out / "table1.md").write_text(table + "\n")
@@ -668,6 +675,8 @@ def build_parser() -> argparse.ArgumentParser:
                            help="DART execution noise on the recorded demonstrations [m] (hclm-record --demo-noise-m; "
                                 "0: clean demonstrations)")
             s.add_argument("--reuse-data", action="store_true", help="keep an already recorded dataset under OUTPUT_DIR/data")
+            s.add_argument("--frames", default="W,BW", help="policies to train and evaluate: W, BW or both")
+            s.add_argument("--ema", action="store_true", help="train with an EMA of the weights (--policy.use_ema=true)")
             s.add_argument("--reuse-policies", action="store_true", help="evaluate the checkpoints already under OUTPUT_DIR/policies instead of training")
             s.add_argument("--prediction-type", choices=("epsilon", "sample"), default="sample",
                            help="diffusion target; 'sample' learns much faster from few CPU steps")
@@ -675,7 +684,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.experiment == "table1":
+        frames = [f.strip() for f in args.frames.split(",")]
+        if not frames or any(f not in ("W", "BW") for f in frames) or len(set(frames)) != len(frames):
+            parser.error(f"--frames {args.frames!r}: give W, BW or both (comma-separated)")
     if args.experiment == "push" and args.quick:
         args.task_trials = min(args.task_trials, 1)
     if args.experiment == "table1" and args.quick:
