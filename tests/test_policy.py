@@ -527,6 +527,32 @@ def test_ema_policy_samples_with_the_average_and_keeps_it_through_save_and_load(
     torch.testing.assert_close(outputs[0], outputs[1], atol=0, rtol=0)
 
 
+def test_checkpoint_without_an_average_samples_with_its_trained_weights(meta, batch, tmp_path):
+    """A checkpoint saved without EMA (use_ema=False, or from before EMA existed) loaded with the
+    default use_ema=True: the average was never updated, so the trained weights act."""
+    assert HCLMDiffusionConfig(device="cpu").use_ema
+    cfg, policy, pre, post = _policy_and_processors(meta, use_images=False, use_ema=False)
+    assert policy.diffusion_ema is None
+    policy.update()  # a no-op without an average
+    _train(policy, pre, batch, steps=2)
+    policy.save_pretrained(tmp_path)
+    pre.save_pretrained(tmp_path)
+    post.save_pretrained(tmp_path)
+    config = PreTrainedConfig.from_pretrained(tmp_path)
+    config.use_ema = True
+    loaded = HCLMDiffusionPolicy.from_pretrained(tmp_path, config=config)
+    assert loaded.diffusion_ema is not None and int(loaded.ema_updates) == 0
+    assert loaded.sampling_model is loaded.diffusion
+    obs = _current_observation(batch, 5)
+    noise = torch.randn(1, cfg.horizon, 16, generator=torch.Generator().manual_seed(1))
+    outputs = []
+    for p in (policy, loaded):
+        p.eval()
+        p.reset()
+        outputs.append(post(p.select_action(pre(dict(obs)), noise=noise.clone())))
+    torch.testing.assert_close(outputs[0], outputs[1], atol=0, rtol=0)
+
+
 # --- The real CLI ----------------------------------------------------------------------------------
 def test_lerobot_train_cli_writes_a_loadable_checkpoint(dataset_root, tmp_path):
     """`lerobot-train --policy.type=hclm_diffusion` (plugin loaded by discover_packages_path)."""

@@ -676,7 +676,8 @@ def build_parser() -> argparse.ArgumentParser:
                                 "0: clean demonstrations)")
             s.add_argument("--reuse-data", action="store_true", help="keep an already recorded dataset under OUTPUT_DIR/data")
             s.add_argument("--frames", default="W,BW", help="policies to train and evaluate: W, BW or both")
-            s.add_argument("--ema", action="store_true", help="train with an EMA of the weights (--policy.use_ema=true)")
+            s.add_argument("--ema", action=argparse.BooleanOptionalAction, default=True,
+                           help="train with an EMA of the weights (--policy.use_ema; --no-ema: the session-4 runs)")
             s.add_argument("--reuse-policies", action="store_true", help="evaluate the checkpoints already under OUTPUT_DIR/policies instead of training")
             s.add_argument("--prediction-type", choices=("epsilon", "sample"), default="sample",
                            help="diffusion target; 'sample' learns much faster from few CPU steps")

@@ -92,8 +92,10 @@ class HCLMDiffusionConfig(DiffusionConfig):
     # Exponential moving average of the weights (as in Chi et al.'s Diffusion Policy): after
     # optimiser step k = 0, 1, ... (``lerobot-train`` calls ``policy.update()``)
     # theta_ema <- d_k theta_ema + (1 - d_k) theta, d_k = min(ema_max_decay, 1 - (1 + k) ** -ema_power),
-    # and sampling uses theta_ema (HCLMDiffusionPolicy.update).
-    use_ema: bool = False
+    # and sampling uses theta_ema (HCLMDiffusionPolicy.update). On by default: over the three Table I
+    # tasks it gave BW 48/120 against 38/120 without (docs/RESULTS.md §3.3). A checkpoint saved
+    # without the average (older ones) samples with its trained weights.
+    use_ema: bool = True
     ema_power: float = 0.75
     ema_max_decay: float = 0.9999
 
