@@ -10,7 +10,9 @@ whole-body controller. ``--latency-ms L`` delays every chunk by ceil(L / 50 ms) 
 
 The policy's frame (BW or W) comes from its config; ``--frame`` must agree with it when given.
 With --json the last stdout line is one JSON object:
-{"task", "orientation", "frame", "policy", "trials", "successes", "success_rate", "failures", "seeds", ...}
+{"task", "orientation", "frame", "policy", "trials", "successes", "success_rate", "failures", "seeds", ...,
+ "trial_details": [per trial: seed, success, reason, closes, prop_shift_before_grasp_m, longest_still_s],
+ "failure_modes": {"missed_grasp", "prop_knocked_before_grasp", "stalled"}}  (counts over failed trials)
 
 Example:
     hclm-eval --task handover_kitchen --orientation arbitrary --policy outputs/train/handover \\
