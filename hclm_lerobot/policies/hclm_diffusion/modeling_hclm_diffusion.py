@@ -10,6 +10,11 @@ positions as residuals from the current EE positions, and the model adds them ba
 caller — ``lerobot-eval``'s per-step queue included — sees the same action space as the dataset.
 Always run the model between the preprocessor and postprocessor made by
 ``make_pre_post_processors``; its raw output is a normalised action.
+
+Two more, both in :class:`HCLMDiffusionPolicy` / :class:`HCLMDiffusionModel`: an exponential
+moving average of the weights that samples the actions (``config.use_ema``, updated through
+LeRobot's ``policy.update()`` hook), and an optional Savitzky-Golay smoothing of every sampled
+chunk (``config.action_smoothing_window``, :func:`savgol_matrix`).
 """
 
 from __future__ import annotations
