@@ -503,14 +503,20 @@ def _table1_frame(args, task: str, frame: str, root: Path) -> list[dict]:
     return cells
 
 
+def table1_frames(text: str) -> tuple[str, ...]:
+    """``--frames``: "W", "BW" or both, comma-separated -> the frames in order (ConfigError otherwise)."""
+    frames = tuple(f.strip() for f in text.split(","))
+    if not frames or any(f not in ("W", "BW") for f in frames) or len(set(frames)) != len(frames):
+        raise ConfigError(f"--frames {text!r}: give W, BW or both (comma-separated).")
+    return frames
+
+
 def run_table1(args) -> dict:
     from concurrent.futures import ThreadPoolExecutor
 
     out = args.output_dir
     tasks = args.tasks.split(",")
-    frames = tuple(f.strip() for f in args.frames.split(","))
-    if not frames or any(f not in ("W", "BW") for f in frames) or len(set(frames)) != len(frames):
-        raise ConfigError(f"--frames {args.frames!r}: give W, BW or both (comma-separated).")
+    frames = table1_frames(args.frames)
     cells, demos = [], {}
     for task in tasks:
         root = out / "data" / task
@@ -688,9 +694,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.experiment == "table1":
-        frames = [f.strip() for f in args.frames.split(",")]
-        if not frames or any(f not in ("W", "BW") for f in frames) or len(set(frames)) != len(frames):
-            parser.error(f"--frames {args.frames!r}: give W, BW or both (comma-separated)")
+        try:
+            table1_frames(args.frames)  # before anything is recorded or trained
+        except ConfigError as exc:
+            parser.error(str(exc))
     if args.experiment == "push" and args.quick:
         args.task_trials = min(args.task_trials, 1)
     if args.experiment == "table1" and args.quick:
