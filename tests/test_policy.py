@@ -182,6 +182,22 @@ def _current_observation(batch: dict, i: int) -> dict:
     }
 
 
+def _save(policy, pre, post, path: Path) -> None:
+    policy.save_pretrained(path)
+    pre.save_pretrained(path)
+    post.save_pretrained(path)
+
+
+def _first_actions(runs, obs: dict, noise: torch.Tensor) -> list[torch.Tensor]:
+    """The first postprocessed action of each (policy, pre, post) from ``obs`` with the same noise."""
+    outputs = []
+    for p, pr, po in runs:
+        p.eval()
+        p.reset()
+        outputs.append(po(p.select_action(pr(dict(obs)), noise=noise.clone())))
+    return outputs
+
+
 def _assert_valid_actions(action: torch.Tensor) -> None:
     for sl in schema.QUAT_SLICES:
         q = action[..., sl]
@@ -343,9 +359,7 @@ def test_world_frame_policy_normalises_with_world_statistics(meta, batch):
 def test_save_and_load_give_identical_actions(meta, batch, tmp_path):
     cfg, policy, pre, post = _policy_and_processors(meta, use_images=False)
     _train(policy, pre, batch, steps=2)
-    policy.save_pretrained(tmp_path)
-    pre.save_pretrained(tmp_path)
-    post.save_pretrained(tmp_path)
+    _save(policy, pre, post, tmp_path)
 
     loaded = HCLMDiffusionPolicy.from_pretrained(tmp_path)
     loaded_pre, loaded_post = make_pre_post_processors(loaded.config, pretrained_path=str(tmp_path))
@@ -353,11 +367,7 @@ def test_save_and_load_give_identical_actions(meta, batch, tmp_path):
 
     obs = _current_observation(batch, 5)
     noise = torch.randn(1, cfg.horizon, 16, generator=torch.Generator().manual_seed(1))
-    outputs = []
-    for p, pr, po in ((policy, pre, post), (loaded, loaded_pre, loaded_post)):
-        p.eval()
-        p.reset()
-        outputs.append(po(p.select_action(pr(dict(obs)), noise=noise.clone())))
+    outputs = _first_actions(((policy, pre, post), (loaded, loaded_pre, loaded_post)), obs, noise)
     torch.testing.assert_close(outputs[0], outputs[1], atol=0, rtol=0)
 
 
@@ -513,17 +523,11 @@ def test_ema_policy_samples_with_the_average_and_keeps_it_through_save_and_load(
     torch.testing.assert_close(chunk, from_avg, atol=0, rtol=0)
     assert not torch.allclose(chunk, from_trained)
 
-    policy.save_pretrained(tmp_path)
-    pre.save_pretrained(tmp_path)
-    post.save_pretrained(tmp_path)
+    _save(policy, pre, post, tmp_path)
     loaded = HCLMDiffusionPolicy.from_pretrained(tmp_path)
     assert int(loaded.ema_updates) == 3
     loaded_pre, loaded_post = make_pre_post_processors(loaded.config, pretrained_path=str(tmp_path))
-    outputs = []
-    for p, pr, po in ((policy, pre, post), (loaded, loaded_pre, loaded_post)):
-        p.eval()
-        p.reset()
-        outputs.append(po(p.select_action(pr(dict(obs)), noise=noise.clone())))
+    outputs = _first_actions(((policy, pre, post), (loaded, loaded_pre, loaded_post)), obs, noise)
     torch.testing.assert_close(outputs[0], outputs[1], atol=0, rtol=0)
 
 
@@ -535,9 +539,7 @@ def test_checkpoint_without_an_average_samples_with_its_trained_weights(meta, ba
     assert policy.diffusion_ema is None
     policy.update()  # a no-op without an average
     _train(policy, pre, batch, steps=2)
-    policy.save_pretrained(tmp_path)
-    pre.save_pretrained(tmp_path)
-    post.save_pretrained(tmp_path)
+    _save(policy, pre, post, tmp_path)
     config = PreTrainedConfig.from_pretrained(tmp_path)
     config.use_ema = True
     loaded = HCLMDiffusionPolicy.from_pretrained(tmp_path, config=config)
@@ -545,11 +547,7 @@ def test_checkpoint_without_an_average_samples_with_its_trained_weights(meta, ba
     assert loaded.sampling_model is loaded.diffusion
     obs = _current_observation(batch, 5)
     noise = torch.randn(1, cfg.horizon, 16, generator=torch.Generator().manual_seed(1))
-    outputs = []
-    for p in (policy, loaded):
-        p.eval()
-        p.reset()
-        outputs.append(post(p.select_action(pre(dict(obs)), noise=noise.clone())))
+    outputs = _first_actions(((policy, pre, post), (loaded, pre, post)), obs, noise)
     torch.testing.assert_close(outputs[0], outputs[1], atol=0, rtol=0)
 
 
