@@ -42,9 +42,13 @@ def test_push_quick(tmp_path):
 
 
 def test_obstacle_quick(tmp_path):
-    """A sudden post next to robot A's path: the barrier value is reported and the trajectory drawn."""
+    """A sudden post next to robot A's path: on the legs the base (not only its command) stays
+    outside the barrier circle (h >= 0, thanks to the tube; without it h = -0.027 m² here), the
+    carry succeeds and the trajectory is drawn."""
     res = _run(["obstacle"], tmp_path)
-    assert "min_barrier_value_m2" in res and res["min_base_obstacle_distance_m"] > 0
+    assert res["locomotion"] == "legged" and res["barrier_tube_m"] > 0
+    assert res["success"] and res["mpc_failures"] == 0
+    assert res["min_barrier_value_m2"] >= 0.0 and res["min_base_obstacle_distance_m"] >= 0.60
     assert (tmp_path / "obstacle_trajectory.png").is_file()
 
 

@@ -344,3 +344,24 @@ def test_config_validation() -> None:
     assert MPCConfig().blocks == (1, 1, 2, 3, 3)
     assert MPCConfig(horizon=12).blocks == (1, 1, 2, 3, 3, 2)
     assert sum(MPCConfig(horizon=20).blocks) == 20
+
+
+def test_barrier_tube_widens_the_keep_out_circles_on_the_legs() -> None:
+    """``WBCConfig.barrier_mpc``: the MPC/QP margin is ``margin_m + δ``, δ = the legged tube, 0 ideal."""
+    from dataclasses import replace
+
+    from hclm_lerobot.wbc.controller import LEGGED_TRACKING_MARGIN_M, WBCConfig
+    from hclm_lerobot.wbc.locomotion import LocomotionConfig
+
+    legged = WBCConfig()
+    ideal = WBCConfig(locomotion=LocomotionConfig(mode="ideal"))
+    assert legged.tracking_margin_m == LEGGED_TRACKING_MARGIN_M > 0 and ideal.tracking_margin_m == 0.0
+    assert legged.barrier_mpc.margin_m == pytest.approx(legged.mpc.margin_m + LEGGED_TRACKING_MARGIN_M)
+    assert ideal.barrier_mpc == ideal.mpc
+    # everything but the margin is the MPC's own configuration
+    assert replace(legged.barrier_mpc, margin_m=legged.mpc.margin_m) == legged.mpc
+    explicit = WBCConfig(base_tracking_margin_m=0.07, locomotion=LocomotionConfig(mode="ideal"))
+    assert explicit.tracking_margin_m == 0.07
+    for bad in (-0.01, math.nan, math.inf):
+        with pytest.raises(ConfigError, match="base_tracking_margin_m"):
+            WBCConfig(base_tracking_margin_m=bad)

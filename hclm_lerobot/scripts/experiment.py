@@ -315,6 +315,7 @@ def run_obstacle(args) -> dict:
         "min_barrier_value_m2": h_min, "min_base_obstacle_distance_m": min_dist,
         "ee_tracking_error_m": {"median": np.median(ee_err, axis=0).tolist(), "max": ee_err.max(axis=0).tolist()},
         "mpc_failures": session.controller.stats["mpc_failures"],
+        "barrier_tube_m": session.controller.config.tracking_margin_m,
         "figures": [str(out / "obstacle_trajectory.png")],
     }
     session.close()

@@ -6,7 +6,9 @@ Per tick (``tick_dt_s`` = 10 ms), for each robot ``i``:
    linear in position, slerp in orientation; the feed-forward twist is the waypoint's rate.
 2. **Proactive MPC** (every ``mpc_period_ticks``): from ``x0 = [p_b, Θ_b, q]`` toward the
    current target, with the partner's base (constant-velocity prediction) and the obstacles as
-   DCBFs; its first input gives the base velocity reference ``(v_xy, ψ̇)``.
+   DCBFs; its first input gives the base velocity reference ``(v_xy, ψ̇)``. On the legs every
+   keep-out circle (MPC and QP) is widened by the tube ``δ`` of the walking policy's tracking
+   error (``WBCConfig.tracking_margin_m``), so the true base, not only the command, keeps ``h >= 0``.
 3. **Cooperative admittance** (only while both grippers hold the shared object): the internal
    part of the measured wrist wrenches yields ``Δẋ_adm,i``, integrated into the EE reference.
 4. **Reactive QP**: ``min ½ Σ w ‖J ν − e‖² + λ‖ν‖²`` with the EE task
@@ -26,9 +28,10 @@ arm targets kept) and counted in :attr:`WholeBodyController.stats`.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -46,7 +49,7 @@ from hclm_lerobot.sim import arx5_params as arx
 from hclm_lerobot.sim.scene import DualRobotScene
 from hclm_lerobot.wbc.admittance import AdmittanceConfig, CooperativeAdmittance, gravity_compensated_wrench
 from hclm_lerobot.wbc.kinematics import RobotKinematics
-from hclm_lerobot.wbc.locomotion import LocomotionConfig, make_locomotion
+from hclm_lerobot.wbc.locomotion import LocomotionConfig, LocomotionMode, make_locomotion
 from hclm_lerobot.wbc.mpc import BoxObstacle, CircleObstacle, KinematicMPC, MPCConfig, Obstacle
 from hclm_lerobot.wbc.qp import (
     Bounds,
@@ -64,6 +67,9 @@ from hclm_lerobot.wbc.qp import (
 N_ROBOTS = 2
 UNCONTROLLED_BASE_AXES = (2, 3, 4)  # v_z, ω_x, ω_y: held by the legs, not commanded
 _QP_BIG = 1e9
+# Barrier tube on the legs [m]: the bundled walking policy's base stays within this of the
+# commanded path while detouring (docs/RESULTS.md §5: 1.4 cm measured into a 5 cm margin without it).
+LEGGED_TRACKING_MARGIN_M = 0.03
 
 
 @dataclass(frozen=True)
@@ -116,6 +122,12 @@ class WBCConfig:
     admittance: AdmittanceConfig = field(default_factory=lambda: AdmittanceConfig(damping_n_s_per_m=100.0, deadband_n=2.0))
     admittance_return_s: float = 5.0  # time constant of the yield offsets' return [s]
     locomotion: LocomotionConfig = field(default_factory=LocomotionConfig)
+    # Tube of the base barriers [m]: the MPC and the QP plan the *commanded* base motion, which the
+    # legs follow only within a tracking error e (walking-policy lag, gait sway). Inflating every
+    # keep-out circle by δ >= sup‖e‖ keeps the true base outside the nominal circle
+    # (‖p − c‖ >= ‖p_cmd − c‖ − ‖e‖ >= r + δ − ‖e‖ >= r). None: LEGGED_TRACKING_MARGIN_M on the
+    # legs, 0 with ideal bases (which follow the twist exactly).
+    base_tracking_margin_m: float | None = None
 
     def __post_init__(self) -> None:
         ratio = self.waypoint_dt_s / self.tick_dt_s
@@ -127,6 +139,10 @@ class WBCConfig:
             raise ConfigError(f"{self.qp.dt_s=} must equal {self.tick_dt_s=}")
         if not 0 < self.qp_dcbf_gamma_per_tick <= 1:
             raise ConfigError(f"{self.qp_dcbf_gamma_per_tick=} must be in (0, 1]")
+        if self.base_tracking_margin_m is not None and not (
+            math.isfinite(self.base_tracking_margin_m) and self.base_tracking_margin_m >= 0
+        ):
+            raise ConfigError(f"{self.base_tracking_margin_m=} must be finite and >= 0 (or None)")
         for name in ("closed_chain_servo_kp_scale", "closed_chain_servo_kv_scale"):
             if not 0.0 < getattr(self, name) <= 1.0:
                 raise ConfigError(f"{name}={getattr(self, name)!r} must lie in (0, 1]")
@@ -137,6 +153,18 @@ class WBCConfig:
     @property
     def ticks_per_waypoint(self) -> int:
         return round(self.waypoint_dt_s / self.tick_dt_s)
+
+    @property
+    def tracking_margin_m(self) -> float:
+        """The barrier tube δ in use [m] (``base_tracking_margin_m`` resolved for the locomotion mode)."""
+        if self.base_tracking_margin_m is not None:
+            return float(self.base_tracking_margin_m)
+        return LEGGED_TRACKING_MARGIN_M if self.locomotion.mode is LocomotionMode.LEGGED else 0.0
+
+    @property
+    def barrier_mpc(self) -> MPCConfig:
+        """``mpc`` with its safety margin widened by the tube: what the MPC and the QP barriers use."""
+        return replace(self.mpc, margin_m=self.mpc.margin_m + self.tracking_margin_m)
 
 
 class EETargets(NamedTuple):
@@ -198,7 +226,7 @@ class WholeBodyController:
         self.scene = scene
         self.kin = [RobotKinematics() for _ in range(N_ROBOTS)]
         self.qp = [VelocityQP(cfg.qp) for _ in range(N_ROBOTS)]
-        self.mpc = [KinematicMPC(cfg.mpc) for _ in range(N_ROBOTS)]
+        self.mpc = [KinematicMPC(cfg.barrier_mpc) for _ in range(N_ROBOTS)]
         self.admittance = CooperativeAdmittance(cfg.admittance)
         scene.clear_substep_callbacks()
         self.locomotion = [make_locomotion(scene, i, cfg.locomotion) for i in range(N_ROBOTS)]
@@ -378,7 +406,7 @@ class WholeBodyController:
 
     def _barrier_list(self, i: int, base) -> list[tuple[np.ndarray, float]]:
         """(centre (2,), radius [m]) circles this robot's base must stay out of."""
-        m = self.config.mpc
+        m = self.config.barrier_mpc
         rho = m.robot_radius_m + m.margin_m
         circles = [(base[1 - i][0][:2], m.partner_radius_m + rho)]
         for ob in self.obstacles:
