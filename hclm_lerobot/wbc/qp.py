@@ -336,6 +336,9 @@ def build_qp(
     return QPProblem(H, g, lb, ub, C_all, l_all, u_all)
 
 
+_SNAP = 2.0**36  # 1 / the grid the QP solution is snapped to (see VelocityQP.solve)
+
+
 class VelocityQP:
     """Solves :class:`QPProblem` s with one reused ``proxsuite.proxqp.dense.QP`` (box constraints).
 
@@ -409,4 +412,10 @@ class VelocityQP:
         if status != proxsuite.proxqp.PROXQP_SOLVED or nu.shape != (N_V,) or not np.isfinite(nu).all():
             self.reset()
             raise SolverError(f"velocity QP not solved (status {status}); the controller should hold this tick")
+        # Snap to a 2^-36 grid (1.5e-11, below eps_abs): proxsuite's dense solve is not
+        # bit-deterministic (the same problem with the same warm start differs by ~1e-18 from one
+        # call to the next, seen with SIMD builds), and legged contact dynamics amplify that to
+        # centimetres within seconds; the snapped result is the same unless a value lies within
+        # ~1e-18 of a grid midpoint.
+        nu = np.round(nu * _SNAP) / _SNAP
         return np.minimum(np.maximum(nu, problem.lb, out=nu), problem.ub, out=nu)  # clip into [lb, ub]
