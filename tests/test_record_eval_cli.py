@@ -237,14 +237,17 @@ def test_eval_trial_details_show_the_experts_two_holding_grasps(capsys):
     detail = _last_json(capsys.readouterr().out)["trial_details"][0]
     assert sorted(c["robot"] for c in detail["closes"]) == [0, 1], detail
     assert all(c["holding"] for c in detail["closes"]), detail
+    assert all(c["lost_t_s"] is None for c in detail["closes"]), detail  # held to the end (7 s)
+    assert all(abs(c["dz_m"]) < 0.005 for c in detail["closes"]), detail  # at the rod's centre height
     assert detail["prop_shift_before_grasp_m"] < 0.005 and detail["longest_still_s"] > 0.0
 
 
 def test_failure_modes_count_failed_trials_only():
     from hclm_lerobot.envs.rollout import TrialResult
 
-    def trial(success, closes=(), shift=None, still=0.0):
-        ev = {"closes": [{"t_s": 1.0, "robot": r, "holding": h} for r, h in closes],
+    def trial(success, closes=(), shift=None, still=0.0, lost=None):
+        ev = {"closes": [{"t_s": 1.0, "robot": r, "holding": h, "dz_m": 0.0, "lost_t_s": lost if h else None}
+                         for r, h in closes],
               "prop_shift_before_grasp_m": shift, "longest_still_s": still}
         return TrialResult(0, success, None if success else "drop", 10, 0.5, 0.1, ev)
 
@@ -253,8 +256,9 @@ def test_failure_modes_count_failed_trials_only():
         trial(False, [(0, True), (1, False)], 0.001, 0.5),  # missed grasp
         trial(False, [], None, 4.0),  # stalled before any close
         trial(False, [(0, True), (1, None)], 0.03, 3.0),  # knocked, and stalled
+        trial(False, [(0, True), (1, True)], 0.001, 0.5, lost=2.0),  # both held, then slipped
     ]
-    assert eval_cli.failure_modes(results) == {"missed_grasp": 1, "prop_knocked_before_grasp": 1, "stalled": 2}
+    assert eval_cli.failure_modes(results) == {"missed_grasp": 1, "prop_knocked_before_grasp": 1, "slipped": 1, "stalled": 2}
 
 
 def test_trial_events_flag_an_empty_close_a_knocked_prop_and_a_stall():
@@ -277,10 +281,14 @@ def test_trial_events_flag_an_empty_close_a_knocked_prop_and_a_stall():
             ee = np.full((2, 3), 0.2) + 0.005 * (-1) ** k
         closing = t >= 1.0
         opening = np.array([0.014, 0.0]) if t >= 1.0 + 0.1 else np.array([0.04, 0.04])  # robot 2 closes on nothing
+        if t >= 1.6 - 1e-9:
+            opening[0] = 0.001  # robot 1's prop slips out at 1.6 s
         obs = SimpleNamespace(ee_pos=ee.copy(), env_state=env, gripper_opening_m=opening)
         ev.observe(t, obs, np.array([1.0, 1.0]) if closing else np.zeros(2))
     d = ev.as_dict()
     assert [(c["robot"], c["holding"], c["t_s"]) for c in d["closes"]] == [(0, True, 1.0), (1, False, 1.0)]
+    assert [c["lost_t_s"] for c in d["closes"]] == [1.6, None]  # robot 2 never held, so lost nothing
+    assert [c["dz_m"] for c in d["closes"]] == [pytest.approx(0.2 + 0.005 * (-1) ** 20 - 0.4)] * 2  # EE z - prop z
     assert d["prop_shift_before_grasp_m"] == pytest.approx(0.05)
     assert d["longest_still_s"] == pytest.approx(39 * dt - 0.45, abs=1e-9)  # arrived at 0.45 s, still to 1.95 s
     assert CLOSE_CHECK_S < 39 * dt - 1.0

@@ -276,9 +276,13 @@ class AsyncChunkPolicy:
 class TrialEvents:
     """What happened in a trial, for failure analysis (``hclm-eval --json``: ``trial_details``).
 
-    * ``closes``: every gripper close command, ``{"t_s", "robot", "holding"}``; ``holding`` says whether
-      the measured opening ``CLOSE_CHECK_S`` later is above ``EMPTY_GRIPPER_M`` (something between the
-      fingers; None if the episode ended first);
+    * ``closes``: every gripper close command, ``{"t_s", "robot", "holding", "dz_m", "lost_t_s"}``;
+      ``holding`` says whether the measured opening ``CLOSE_CHECK_S`` later is above ``EMPTY_GRIPPER_M``
+      (something between the fingers; None if the episode ended first); ``dz_m`` is the EE's height
+      above the centre of the nearest prop at the command, ``z_ee - z_prop`` [m] (for a grasp at the
+      prop's centre height, as in carrying, the vertical grasp error); ``lost_t_s`` the first time
+      after a holding close that the fingers met, still commanded closed, with nothing between them
+      (the prop slipped out; None if it never did);
     * ``prop_shift_before_grasp_m``: how far the task's props had moved from their start when the
       first close was commanded (a prop knocked during the approach);
     * ``longest_still_s``: the longest stretch in which both EEs stayed within ``STILL_RADIUS_M`` of
@@ -289,6 +293,7 @@ class TrialEvents:
         self.n_props, self.dt_s = n_props, dt_s
         self.closes: list[dict] = []
         self._pending: list[dict] = []
+        self._held: list[dict] = []  # holding closes whose gripper is still commanded closed
         self._prev_cmd = np.zeros(2)
         self._anchor_ee: np.ndarray | None = None
         self._props0: np.ndarray | None = None
@@ -304,18 +309,31 @@ class TrialEvents:
         props = self._props(obs)
         if self._props0 is None:
             self._props0 = props
-        for ev in [e for e in self._pending if t_s >= e["t_s"] + CLOSE_CHECK_S - 1e-9]:
-            ev["holding"] = bool(obs.gripper_opening_m[ev["robot"]] > EMPTY_GRIPPER_M)
-            self._pending.remove(ev)
+        opening = np.asarray(obs.gripper_opening_m, dtype=float)
         closed = np.asarray(command) > 0.5
+        for ev in list(self._held):  # a holding grasp: kept while closed, lost if the fingers meet
+            if not closed[ev["robot"]]:
+                self._held.remove(ev)
+            elif opening[ev["robot"]] <= EMPTY_GRIPPER_M:
+                ev["lost_t_s"] = round(float(t_s), 3)
+                self._held.remove(ev)
+        for ev in [e for e in self._pending if t_s >= e["t_s"] + CLOSE_CHECK_S - 1e-9]:
+            ev["holding"] = bool(opening[ev["robot"]] > EMPTY_GRIPPER_M)
+            self._pending.remove(ev)
+            if ev["holding"] and closed[ev["robot"]]:
+                self._held.append(ev)
+        ee = np.asarray(obs.ee_pos, dtype=float)
         for i in np.flatnonzero(closed & ~(self._prev_cmd > 0.5)):
             if self.prop_shift_before_grasp_m is None:
                 self.prop_shift_before_grasp_m = float(np.linalg.norm(props - self._props0, axis=1).max(initial=0.0))
-            ev = {"t_s": round(float(t_s), 3), "robot": int(i), "holding": None}
+            dz = None
+            if len(props):
+                nearest = props[int(np.argmin(np.linalg.norm(props - ee[i], axis=1)))]
+                dz = round(float(ee[i, 2] - nearest[2]), 4)
+            ev = {"t_s": round(float(t_s), 3), "robot": int(i), "holding": None, "dz_m": dz, "lost_t_s": None}
             self.closes.append(ev)
             self._pending.append(ev)
         self._prev_cmd = np.asarray(command, dtype=float).copy()
-        ee = np.asarray(obs.ee_pos, dtype=float)
         if self._anchor_ee is not None and np.linalg.norm(ee - self._anchor_ee, axis=1).max() <= STILL_RADIUS_M:
             self._still += self.dt_s
             self.longest_still_s = max(self.longest_still_s, self._still)

@@ -12,7 +12,7 @@ The policy's frame (BW or W) comes from its config; ``--frame`` must agree with 
 With --json the last stdout line is one JSON object:
 {"task", "orientation", "frame", "policy", "trials", "successes", "success_rate", "failures", "seeds", ...,
  "trial_details": [per trial: seed, success, reason, closes, prop_shift_before_grasp_m, longest_still_s],
- "failure_modes": {"missed_grasp", "prop_knocked_before_grasp", "stalled"}}  (counts over failed trials)
+ "failure_modes": {"missed_grasp", "prop_knocked_before_grasp", "slipped", "stalled"}}  (counts over failed trials)
 
 Example:
     hclm-eval --task handover_kitchen --orientation arbitrary --policy outputs/train/handover \\
@@ -175,8 +175,9 @@ STALL_S = 3.0
 def failure_modes(results) -> dict[str, int]:
     """Counts over the *failed* trials (one trial may show several): ``missed_grasp`` (a close
     with nothing between the fingers), ``prop_knocked_before_grasp`` (a prop moved more than
-    ``KNOCKED_PROP_M`` before the first close), ``stalled`` (both EEs still for ``STALL_S`` or more)."""
-    counts = {"missed_grasp": 0, "prop_knocked_before_grasp": 0, "stalled": 0}
+    ``KNOCKED_PROP_M`` before the first close), ``slipped`` (a holding grasp lost while still
+    closed), ``stalled`` (both EEs still for ``STALL_S`` or more)."""
+    counts = {"missed_grasp": 0, "prop_knocked_before_grasp": 0, "slipped": 0, "stalled": 0}
     for r in results:
         ev = r.events
         if r.success or not ev:
@@ -184,6 +185,7 @@ def failure_modes(results) -> dict[str, int]:
         counts["missed_grasp"] += any(c["holding"] is False for c in ev["closes"])
         shift = ev["prop_shift_before_grasp_m"]
         counts["prop_knocked_before_grasp"] += shift is not None and shift > KNOCKED_PROP_M
+        counts["slipped"] += any(c.get("lost_t_s") is not None for c in ev["closes"])
         counts["stalled"] += ev["longest_still_s"] >= STALL_S
     return counts
 
