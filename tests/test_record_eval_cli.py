@@ -199,7 +199,7 @@ def test_eval_policy_checkpoint_with_latency_and_rerun(checkpoint, workdir):
     cmd = [
         str(BIN / "hclm-eval"), "--task", "handover_kitchen", "--orientation", "arbitrary", "--policy", str(checkpoint),
         "--trials", "1", "--seed", "7", "--locomotion", "ideal", "--max-steps", "12", "--latency-ms", "100",
-        "--camera-size", str(CAM), "--rerun", str(rrd), "--action-smoothing", "5", "--json",
+        "--camera-size", str(CAM), "--rerun", str(rrd), "--action-smoothing", "5", "--chunk-blend", "3", "--json",
     ]  # fmt: skip
     out = _run(cmd, workdir)
     assert out.returncode == 0, out.stderr[-4000:]
@@ -212,6 +212,7 @@ def test_eval_policy_checkpoint_with_latency_and_rerun(checkpoint, workdir):
     # Two chunks at least: requested at 0 and 6 (n_action_steps 8 - 2 steps of latency).
     assert result["inference_ms"] is not None and result["steps"][0] <= 12
     assert result["action_smoothing_window"] == 5
+    assert result["chunk_blend_steps"] == 3 and result["n_action_steps"] == 8  # 8 executed, 3 more for blending
     assert [d["seed"] for d in result["trial_details"]] == [7]
 
     import rerun as rr
@@ -240,6 +241,57 @@ def test_eval_trial_details_show_the_experts_two_holding_grasps(capsys):
     assert all(c["lost_t_s"] is None for c in detail["closes"]), detail  # held to the end (7 s)
     assert all(abs(c["dz_m"]) < 0.005 for c in detail["closes"]), detail  # at the rod's centre height
     assert detail["prop_shift_before_grasp_m"] < 0.005 and detail["longest_still_s"] > 0.0
+
+
+def test_chunk_blend_must_fit_in_the_chunk(checkpoint):
+    from hclm_lerobot.envs.rollout import AsyncChunkPolicy
+    from hclm_lerobot.errors import ConfigError
+
+    for k in (-1, 8):  # horizon 16 - 2 observation steps + 1 = 15 actions: 8 executed + at most 7
+        with pytest.raises(ConfigError, match="chunk_blend_steps"):
+            AsyncChunkPolicy(checkpoint, chunk_blend_steps=k)
+
+
+def test_blend_chunks_cross_fades_from_the_previous_chunk():
+    """Against the formula written out per element: a = (1 - w) a_prev + w a_new, w = (m + 1) / (K + 1)."""
+    from hclm_lerobot.datasets.schema import GRIPPER_INDICES, POS_SLICES, QUAT_SLICES
+    from hclm_lerobot.envs.rollout import blend_chunks
+
+    rng = np.random.default_rng(0)
+
+    def chunk(n):
+        a = rng.normal(size=(n, 16))
+        for sl in QUAT_SLICES:
+            a[:, sl] /= np.linalg.norm(a[:, sl], axis=1, keepdims=True)
+        return a
+
+    prev, new = chunk(15), chunk(15)
+    new[:, QUAT_SLICES[1]] = -prev[:, QUAT_SLICES[1]]  # robot 2: the previous rotations with the other sign
+    r_prev, r_new, first, k = 10, 18, 20, 3  # requested at 10 and 18, the new one arrives at 20 (latency 2)
+    out = blend_chunks((r_prev, prev), (r_new, new), first, k)
+    for j in range(15):
+        step = r_new + j
+        m = step - first
+        if 0 <= m < k:
+            w = (m + 1) / (k + 1)
+            old = prev[step - r_prev]
+            for sl in POS_SLICES:
+                np.testing.assert_allclose(out[j, sl], (1 - w) * old[sl] + w * new[j, sl], atol=1e-12)
+            for sl in QUAT_SLICES:
+                q_old = old[sl] * np.sign(np.dot(old[sl], new[j, sl]) or 1.0)
+                q = (1 - w) * q_old + w * new[j, sl]
+                np.testing.assert_allclose(out[j, sl], q / np.linalg.norm(q), atol=1e-12)
+            for g in GRIPPER_INDICES:
+                assert out[j, g] == new[j, g]
+        else:
+            np.testing.assert_array_equal(out[j], new[j])
+    # continuity: the first blended target is (K / (K + 1)) of the way back to the previous chunk's
+    j0 = first - r_new
+    jump_before = np.abs(new[j0, POS_SLICES[0]] - prev[first - r_prev, POS_SLICES[0]])
+    jump_after = np.abs(out[j0, POS_SLICES[0]] - prev[first - r_prev, POS_SLICES[0]])
+    np.testing.assert_allclose(jump_after, jump_before / (k + 1), atol=1e-12)
+    # steps the previous chunk does not reach keep the new chunk's action
+    np.testing.assert_array_equal(blend_chunks((0, prev[:3]), (r_new, new), first, k), new)
 
 
 def test_failure_modes_count_failed_trials_only():

@@ -53,6 +53,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="Savitzky-Golay window over each sampled chunk, odd (1: off; default: the policy's)",
     )
+    p.add_argument(
+        "--chunk-blend",
+        type=int,
+        default=0,
+        help="cross-fade the first K actions of each new chunk from the previous chunk's (0: off)",
+    )
     p.add_argument("--max-steps", type=int, default=None, help="end each trial after this many 20 Hz steps (a failure: max_steps)")
     p.add_argument("--camera-size", type=int, default=None, help="wrist image size [px] (default: the policy's; 128)")
     p.add_argument("--device", default=None, help="torch device for the policy (default: the checkpoint's if available, else cpu)")
@@ -95,6 +101,7 @@ def main(argv: list[str] | None = None) -> int:
                 device=args.device,
                 n_action_steps=args.n_action_steps,
                 action_smoothing_window=args.action_smoothing,
+                chunk_blend_steps=args.chunk_blend,
             )
             frame = controller.frame.name
             if args.frame is not None and args.frame != frame:
@@ -149,7 +156,8 @@ def main(argv: list[str] | None = None) -> int:
         "seeds": [r.seed for r in results],
         "locomotion": args.locomotion,
         "latency_ms": args.latency_ms,
-        "n_action_steps": controller.config.n_action_steps if args.policy != EXPERT else None,
+        "n_action_steps": controller.n_action_steps if args.policy != EXPERT else None,
+        "chunk_blend_steps": controller.blend_steps if args.policy != EXPERT else None,
         "action_smoothing_window": controller.config.action_smoothing_window if args.policy != EXPERT else None,
         "latency_steps": delay,
         "steps": [r.steps for r in results],
