@@ -263,12 +263,19 @@ def run_push(args) -> dict:
 # -------------------------------------------------------------------------------------- obstacle
 OBSTACLE_BEHIND_M = 0.45  # post centre behind robot A's start line [m]
 OBSTACLE_RADIUS_M = 0.15
-def run_obstacle(args) -> dict:
+def obstacle_trial(seed: int, locomotion: str, t_appear_s: float) -> dict:
+    """One carrying episode by the expert with a post appearing next to robot A's path at ``t_appear_s``.
+
+    Returns the figures of the episode (``success``, ``min_barrier_value_m2``: the smallest
+    ``h = d² − (r_post + ρ)²`` of robot A's base while the post stands, ρ the footprint radius plus
+    the safety margin, *without* the locomotion tube; ``min_base_obstacle_distance_m``, EE tracking
+    error, MPC failures) and the trajectories the figure draws (``base_xy``, ``centre``, ``rho``).
+    """
     from hclm_lerobot.tasks.perturbations import SuddenObstacle
     from hclm_lerobot.tasks.session import Session, SessionConfig
 
-    session = Session(SessionConfig(task="carrying", locomotion=args.locomotion, render_cameras=False))
-    session.reset(args.seed)
+    session = Session(SessionConfig(task="carrying", locomotion=locomotion, render_cameras=False))
+    session.reset(seed)
     layout = session.layout
     # Robot A walks sideways (+y of the layout) while carrying: a post appears half way along its
     # path, just behind it, intruding into its barrier so the base must detour towards the rod.
@@ -276,11 +283,10 @@ def run_obstacle(args) -> dict:
     side = layout.transform.direction(np.array([0.0, 1.0, 0.0]))[:2]
     forward = layout.transform.direction(np.array([1.0, 0.0, 0.0]))[:2]
     centre = a_xy + 0.6 * side - OBSTACLE_BEHIND_M * forward
-    t_appear = 9.0 if not args.quick else 8.0
-    session.reset(args.seed, perturbations=[SuddenObstacle(tuple(centre), OBSTACLE_RADIUS_M, t_appear)])
+    session.reset(seed, perturbations=[SuddenObstacle(tuple(centre), OBSTACLE_RADIUS_M, t_appear_s)])
     base_xy, ee_err, h_min = [], [], float("inf")
     rho = session.controller.config.mpc.robot_radius_m + session.controller.config.mpc.margin_m
-    progress = tqdm(total=round(session.time_limit_s * 20), desc="obstacle", file=sys.stderr, disable=None)
+    progress = tqdm(total=round(session.time_limit_s * 20), desc=f"obstacle seed {seed}", file=sys.stderr, disable=None)
     while not session.outcome.done:
         act = session.expert_action()
         session.step(act.pos, act.quat, act.gripper)
@@ -293,7 +299,25 @@ def run_obstacle(args) -> dict:
         progress.update(1)
     progress.close()
     base_xy, ee_err = np.array(base_xy), np.array(ee_err)
-    min_dist = float(np.min(np.linalg.norm(base_xy[:, 0] - centre, axis=1)))
+    out = {
+        "seed": seed, "success": bool(session.outcome.success), "failure": session.outcome.reason,
+        "min_barrier_value_m2": h_min,
+        "min_base_obstacle_distance_m": float(np.min(np.linalg.norm(base_xy[:, 0] - centre, axis=1))),
+        "ee_tracking_error_m": {"median": np.median(ee_err, axis=0).tolist(), "max": ee_err.max(axis=0).tolist()},
+        "mpc_failures": session.controller.stats["mpc_failures"],
+        "barrier_tube_m": session.controller.config.tracking_margin_m,
+        "base_xy": base_xy, "centre": centre, "rho": rho,
+    }
+    session.close()
+    return out
+
+
+def run_obstacle(args) -> dict:
+    t_appear = 9.0 if not args.quick else 8.0
+    trials = 1 if args.quick else args.trials
+    runs = [obstacle_trial(args.seed + k, args.locomotion, t_appear) for k in range(trials)]
+    first = runs[0]
+    base_xy, centre, rho = first["base_xy"], first["centre"], first["rho"]
     plt = _plt()
     out = args.output_dir
     out.mkdir(parents=True, exist_ok=True)
@@ -303,22 +327,26 @@ def run_obstacle(args) -> dict:
     ax.add_patch(plt.Circle(centre, OBSTACLE_RADIUS_M, color="orange", label="obstacle"))
     ax.add_patch(plt.Circle(centre, OBSTACLE_RADIUS_M + rho, color="orange", fill=False, ls="--", label="barrier h=0"))
     ax.set_aspect("equal")
+    ax.set_title(f"seed {first['seed']}", fontsize=9)
     ax.legend(fontsize=8)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     fig.tight_layout()
     fig.savefig(out / "obstacle_trajectory.png", dpi=110)
     plt.close(fig)
+    per_trial = [{k: v for k, v in r.items() if k not in ("base_xy", "centre", "rho")} for r in runs]
     summary = {
         "experiment": "obstacle", "locomotion": args.locomotion, "seed": args.seed,
-        "success": bool(session.outcome.success), "failure": session.outcome.reason,
-        "min_barrier_value_m2": h_min, "min_base_obstacle_distance_m": min_dist,
-        "ee_tracking_error_m": {"median": np.median(ee_err, axis=0).tolist(), "max": ee_err.max(axis=0).tolist()},
-        "mpc_failures": session.controller.stats["mpc_failures"],
-        "barrier_tube_m": session.controller.config.tracking_margin_m,
+        # the first seed's figures, as before --trials existed
+        **{k: per_trial[0][k] for k in ("success", "failure", "min_barrier_value_m2", "min_base_obstacle_distance_m",
+                                        "ee_tracking_error_m", "mpc_failures", "barrier_tube_m")},
+        # over all trials
+        "trials": len(runs), "successes": sum(r["success"] for r in runs),
+        "min_barrier_value_m2_all": min(r["min_barrier_value_m2"] for r in runs),
+        "min_base_obstacle_distance_m_all": min(r["min_base_obstacle_distance_m"] for r in runs),
+        "per_trial": per_trial,
         "figures": [str(out / "obstacle_trajectory.png")],
     }
-    session.close()
     _write_json(out / "obstacle.json", summary)
     return summary
 
@@ -663,6 +691,8 @@ def build_parser() -> argparse.ArgumentParser:
             s.add_argument("--policy", type=Path, default=None, help="hclm_diffusion checkpoint (pretrained_model folder)")
             s.add_argument("--dataset-root", type=Path, default=None, help="a dataset recorded by hclm-record")
             s.add_argument("--frames", type=int, default=512, help="random frames to predict from")
+        if name == "obstacle":
+            s.add_argument("--trials", type=int, default=1, help="seeded episodes (seed, seed + 1, ...); --quick: 1")
         if name == "compliance":
             s.add_argument("--drift-rate", type=float, default=0.03, help="reference drift speed per arm [m/s]")
             s.add_argument("--servo-kp-scale", type=float, default=1.0,
@@ -703,6 +733,8 @@ def main(argv: list[str] | None = None) -> int:
         args.task_trials = min(args.task_trials, 1)
     if args.experiment == "table1" and args.quick:
         args.demos, args.train_steps, args.trials, args.batch_size = 2, 2, 1, 2
+    if args.experiment == "obstacle" and args.trials < 1:
+        parser.error(f"--trials must be >= 1, got {args.trials}")
     start = time.perf_counter()
     if args.experiment == "latency" and args.quick:
         args.trials = 1
