@@ -103,7 +103,7 @@ def test_table1_bw_only_with_ema_on_the_same_data(table1_quick, tmp_path):
                tmp_path, timeout=1400)
     assert {(c["frame"], c["orientation"]) for c in res["cells"]} == {("BW", "nominal"), ("BW", "arbitrary")}
     assert "| carrying | — | — |" in res["table_markdown"]
-    assert all(set(c["failure_modes"]) == {"missed_grasp", "prop_knocked_before_grasp", "stalled"} for c in res["cells"])
+    assert all(set(c["failure_modes"]) == {"missed_grasp", "prop_knocked_before_grasp", "slipped", "stalled"} for c in res["cells"])
     from hclm_lerobot.policies.hclm_diffusion.modeling_hclm_diffusion import HCLMDiffusionPolicy
 
     policy = HCLMDiffusionPolicy.from_pretrained(tmp_path / "policies" / "carrying_BW" / "checkpoints" / "last" / "pretrained_model")
