@@ -347,7 +347,8 @@ def test_config_validation() -> None:
 
 
 def test_barrier_tube_widens_the_keep_out_circles_on_the_legs() -> None:
-    """``WBCConfig.barrier_mpc``: the MPC/QP margin is ``margin_m + δ``, δ = the legged tube, 0 ideal."""
+    """``WBCConfig.barrier_mpc``: the obstacles' margin is ``margin_m + δ``, δ = the legged tube, 0 ideal;
+    the partner's keep-out distance is unchanged."""
     from dataclasses import replace
 
     from hclm_lerobot.wbc.controller import LEGGED_TRACKING_MARGIN_M, WBCConfig
@@ -358,8 +359,11 @@ def test_barrier_tube_widens_the_keep_out_circles_on_the_legs() -> None:
     assert legged.tracking_margin_m == LEGGED_TRACKING_MARGIN_M > 0 and ideal.tracking_margin_m == 0.0
     assert legged.barrier_mpc.margin_m == pytest.approx(legged.mpc.margin_m + LEGGED_TRACKING_MARGIN_M)
     assert ideal.barrier_mpc == ideal.mpc
-    # everything but the margin is the MPC's own configuration
-    assert replace(legged.barrier_mpc, margin_m=legged.mpc.margin_m) == legged.mpc
+    # the partner's keep-out distance (robot + partner + margin) is unchanged
+    b, m = legged.barrier_mpc, legged.mpc
+    assert b.robot_radius_m + b.partner_radius_m + b.margin_m == pytest.approx(m.robot_radius_m + m.partner_radius_m + m.margin_m)
+    # everything but the margin and the partner radius is the MPC's own configuration
+    assert replace(b, margin_m=m.margin_m, partner_radius_m=m.partner_radius_m) == m
     explicit = WBCConfig(base_tracking_margin_m=0.07, locomotion=LocomotionConfig(mode="ideal"))
     assert explicit.tracking_margin_m == 0.07
     for bad in (-0.01, math.nan, math.inf):

@@ -7,8 +7,9 @@ Per tick (``tick_dt_s`` = 10 ms), for each robot ``i``:
 2. **Proactive MPC** (every ``mpc_period_ticks``): from ``x0 = [p_b, Θ_b, q]`` toward the
    current target, with the partner's base (constant-velocity prediction) and the obstacles as
    DCBFs; its first input gives the base velocity reference ``(v_xy, ψ̇)``. On the legs every
-   keep-out circle (MPC and QP) is widened by the tube ``δ`` of the walking policy's tracking
-   error (``WBCConfig.tracking_margin_m``), so the true base, not only the command, keeps ``h >= 0``.
+   obstacle's keep-out circle (MPC and QP) is widened by the tube ``δ`` of the walking policy's
+   tracking error (``WBCConfig.tracking_margin_m``), so the true base, not only the command, keeps
+   ``h >= 0``; the partner's keep-out distance is left as it is.
 3. **Cooperative admittance** (only while both grippers hold the shared object): the internal
    part of the measured wrist wrenches yields ``Δẋ_adm,i``, integrated into the EE reference.
 4. **Reactive QP**: ``min ½ Σ w ‖J ν − e‖² + λ‖ν‖²`` with the EE task
@@ -122,9 +123,9 @@ class WBCConfig:
     admittance: AdmittanceConfig = field(default_factory=lambda: AdmittanceConfig(damping_n_s_per_m=100.0, deadband_n=2.0))
     admittance_return_s: float = 5.0  # time constant of the yield offsets' return [s]
     locomotion: LocomotionConfig = field(default_factory=LocomotionConfig)
-    # Tube of the base barriers [m]: the MPC and the QP plan the *commanded* base motion, which the
-    # legs follow only within a tracking error e (walking-policy lag, gait sway). Inflating every
-    # keep-out circle by δ >= sup‖e‖ keeps the true base outside the nominal circle
+    # Tube of the obstacle barriers [m]: the MPC and the QP plan the *commanded* base motion, which
+    # the legs follow only within a tracking error e (walking-policy lag, gait sway). Inflating each
+    # obstacle's keep-out circle by δ >= sup‖e‖ keeps the true base outside the nominal circle
     # (‖p − c‖ >= ‖p_cmd − c‖ − ‖e‖ >= r + δ − ‖e‖ >= r). None: LEGGED_TRACKING_MARGIN_M on the
     # legs, 0 with ideal bases (which follow the twist exactly).
     base_tracking_margin_m: float | None = None
@@ -163,8 +164,13 @@ class WBCConfig:
 
     @property
     def barrier_mpc(self) -> MPCConfig:
-        """``mpc`` with its safety margin widened by the tube: what the MPC and the QP barriers use."""
-        return replace(self.mpc, margin_m=self.mpc.margin_m + self.tracking_margin_m)
+        """``mpc`` with the obstacles' safety margin widened by the tube: what the MPC and the QP
+        barriers use. The partner's keep-out distance stays ``robot + partner + margin`` (the
+        partner radius gives the tube back): both bases are measured, and the handover needs their
+        reach (with the tube on it too, the exchange's peak internal force rose from 9.7 to 19.6 N)."""
+        tube = self.tracking_margin_m
+        return replace(self.mpc, margin_m=self.mpc.margin_m + tube,
+                       partner_radius_m=max(self.mpc.partner_radius_m - tube, 0.0))
 
 
 class EETargets(NamedTuple):
