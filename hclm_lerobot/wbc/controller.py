@@ -232,7 +232,8 @@ class WholeBodyController:
         self.scene = scene
         self.kin = [RobotKinematics() for _ in range(N_ROBOTS)]
         self.qp = [VelocityQP(cfg.qp) for _ in range(N_ROBOTS)]
-        self.mpc = [KinematicMPC(cfg.barrier_mpc) for _ in range(N_ROBOTS)]
+        self._barrier_cfg = cfg.barrier_mpc  # built once: each replace() re-validates the MPCConfig
+        self.mpc = [KinematicMPC(self._barrier_cfg) for _ in range(N_ROBOTS)]
         self.admittance = CooperativeAdmittance(cfg.admittance)
         scene.clear_substep_callbacks()
         self.locomotion = [make_locomotion(scene, i, cfg.locomotion) for i in range(N_ROBOTS)]
@@ -412,7 +413,7 @@ class WholeBodyController:
 
     def _barrier_list(self, i: int, base) -> list[tuple[np.ndarray, float]]:
         """(centre (2,), radius [m]) circles this robot's base must stay out of."""
-        m = self.config.barrier_mpc
+        m = self._barrier_cfg
         rho = m.robot_radius_m + m.margin_m
         circles = [(base[1 - i][0][:2], m.partner_radius_m + rho)]
         for ob in self.obstacles:

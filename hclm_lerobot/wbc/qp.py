@@ -413,9 +413,10 @@ class VelocityQP:
             self.reset()
             raise SolverError(f"velocity QP not solved (status {status}); the controller should hold this tick")
         # Snap to a 2^-36 grid (1.5e-11, below eps_abs): proxsuite's dense solve is not
-        # bit-deterministic (the same problem with the same warm start differs by ~1e-18 from one
-        # call to the next, seen with SIMD builds), and legged contact dynamics amplify that to
-        # centimetres within seconds; the snapped result is the same unless a value lies within
-        # ~1e-18 of a grid midpoint.
+        # bit-deterministic (the same problem with the same warm start differed by ~1e-18 from one
+        # call to the next, cause inside proxsuite not identified), and legged contact dynamics
+        # amplify that to centimetres within seconds. The snapped result is the same unless a value
+        # lies within the solver's noise of a grid midpoint (a residual divergence is still seen
+        # occasionally: docs/RESULTS.md §6).
         nu = np.round(nu * _SNAP) / _SNAP
         return np.minimum(np.maximum(nu, problem.lb, out=nu), problem.ub, out=nu)  # clip into [lb, ub]
