@@ -32,7 +32,7 @@ from hclm_lerobot.policies.hclm_diffusion import (
     HCLMDiffusionConfig,
     HCLMSelectFrameProcessorStep,
 )
-from hclm_lerobot.policies.hclm_diffusion.modeling_hclm_diffusion import HCLMDiffusionPolicy
+from hclm_lerobot.policies.hclm_diffusion.modeling_hclm_diffusion import POSITION_INDICES, HCLMDiffusionPolicy
 from hclm_lerobot.policies.hclm_diffusion.processor_hclm_diffusion import (
     binarize_grippers,
     normalize_quaternions,
@@ -242,6 +242,8 @@ def test_registered_and_found_by_naming_convention():
         {"action_smoothing_window": 5, "action_smoothing_order": 5},  # order >= window
         {"ema_power": 0.0},
         {"ema_max_decay": 1.0},
+        {"num_action_samples": 0},
+        {"action_sample_reduction": "median"},
     ],
 )
 def test_invalid_config_raises(kwargs):
@@ -479,6 +481,60 @@ def test_smoothed_chunk_is_the_filtered_raw_sample_with_grippers_untouched(meta,
     grip = list(schema.GRIPPER_INDICES)
     torch.testing.assert_close(got[..., grip], raw[:, start : start + cfg.n_action_steps][..., grip], atol=0, rtol=0)
     assert not torch.allclose(got[..., keep], model.to_absolute(raw, processed[schema.OBS_STATE])[:, start : start + cfg.n_action_steps][..., keep])
+
+
+# --- Consensus over K sampled chunks -----------------------------------------------------------------
+@pytest.mark.parametrize("reduction", ["mean", "medoid"])
+def test_k_sample_chunk_is_the_mean_or_medoid_of_the_k_raw_samples(meta, batch, reduction):
+    """generate_actions with K samples = slice(to_absolute(reduce(x_1..x_K))) of the K raw samples the
+    same noises give one at a time (numpy reference: the elementwise mean, or the x_k minimising
+    sum_j ||x_k - x_j||^2 over the flattened chunk)."""
+    k = 5
+    cfg, policy, pre, _ = _policy_and_processors(meta, use_images=False, num_action_samples=k, action_sample_reduction=reduction)
+    policy.eval()
+    model = policy.diffusion
+    processed = pre(dict(batch))
+    b = 3
+    processed = {key: v[:b] if isinstance(v, torch.Tensor) else v for key, v in processed.items()}
+    noise = torch.randn(b * k, cfg.horizon, 16, generator=torch.Generator().manual_seed(5))
+    with torch.no_grad():
+        got = model.generate_actions(processed, noise=noise.clone())
+        cond = model._prepare_global_conditioning(processed)
+        raw = torch.stack(
+            [model.conditional_sample(1, global_cond=cond[i // k : i // k + 1], noise=noise[i : i + 1].clone())[0] for i in range(b * k)]
+        ).double().numpy().reshape(b, k, cfg.horizon, 16)
+    if reduction == "mean":
+        ref = raw.mean(axis=1)
+    else:
+        flat = raw.reshape(b, k, -1)
+        cost = ((flat[:, :, None, :] - flat[:, None, :, :]) ** 2).sum(axis=(2, 3))
+        ref = raw[np.arange(b), cost.argmin(axis=1)]
+        assert len({tuple(c) for c in cost.round(9)}) > 1  # the K samples differ: the choice is real
+    start = cfg.n_obs_steps - 1
+    ref = torch.from_numpy(ref[:, start : start + cfg.n_action_steps]).float()
+    torch.testing.assert_close(got, model.to_absolute(ref, processed[schema.OBS_STATE]), atol=1e-5, rtol=0)
+    assert got.shape == (b, cfg.n_action_steps, 16)
+
+
+def test_k_sample_chunk_spread_shrinks_and_wrong_noise_is_refused(meta, batch):
+    """Mean-of-K chunks scatter less over noise draws than single samples (by ~1/sqrt(K) for
+    independent samples); noise for the wrong number of chunks is a ConfigError, not a broadcast."""
+    cfg, policy, pre, _ = _policy_and_processors(meta, use_images=False)
+    _train(policy, pre, batch, steps=30)
+    processed = pre(dict(batch))
+    one = {key: v[:1] if isinstance(v, torch.Tensor) else v for key, v in processed.items()}
+    gen = torch.Generator().manual_seed(0)
+    spreads = {}
+    for k in (1, 8):
+        policy.diffusion.config.num_action_samples = k
+        with torch.no_grad():
+            draws = torch.cat([policy.diffusion.generate_actions(one, noise=torch.randn(k, cfg.horizon, 16, generator=gen)) for _ in range(24)])
+        spreads[k] = draws[..., list(POSITION_INDICES)].std(dim=0).mean().item()
+    assert spreads[8] < 0.6 * spreads[1], spreads
+    with pytest.raises(ConfigError, match="num_action_samples"):
+        with torch.no_grad():
+            policy.diffusion.generate_actions(one, noise=torch.randn(3, cfg.horizon, 16))
+    policy.diffusion.config.num_action_samples = 1
 
 
 # --- Weight averaging (EMA) --------------------------------------------------------------------------

@@ -199,7 +199,8 @@ def test_eval_policy_checkpoint_with_latency_and_rerun(checkpoint, workdir):
     cmd = [
         str(BIN / "hclm-eval"), "--task", "handover_kitchen", "--orientation", "arbitrary", "--policy", str(checkpoint),
         "--trials", "1", "--seed", "7", "--locomotion", "ideal", "--max-steps", "12", "--latency-ms", "100",
-        "--camera-size", str(CAM), "--rerun", str(rrd), "--action-smoothing", "5", "--chunk-blend", "3", "--json",
+        "--camera-size", str(CAM), "--rerun", str(rrd), "--action-smoothing", "5", "--chunk-blend", "3",
+        "--samples", "3", "--sample-reduction", "medoid", "--json",
     ]  # fmt: skip
     out = _run(cmd, workdir)
     assert out.returncode == 0, out.stderr[-4000:]
@@ -213,6 +214,7 @@ def test_eval_policy_checkpoint_with_latency_and_rerun(checkpoint, workdir):
     assert result["inference_ms"] is not None and result["steps"][0] <= 12
     assert result["action_smoothing_window"] == 5
     assert result["chunk_blend_steps"] == 3 and result["n_action_steps"] == 8  # 8 executed, 3 more for blending
+    assert result["num_action_samples"] == 3 and result["action_sample_reduction"] == "medoid"
     assert [d["seed"] for d in result["trial_details"]] == [7]
 
     import rerun as rr
@@ -369,6 +371,12 @@ def test_eval_rejects_an_impossible_n_action_steps(checkpoint, capsys, n):
     with pytest.raises(SystemExit) as exc:
         eval_cli.main(["--task", "handover_kitchen", "--policy", str(checkpoint), "--n-action-steps", str(n)])
     assert exc.value.code == 2 and "n_action_steps" in capsys.readouterr().err
+
+
+def test_eval_rejects_zero_samples(checkpoint, capsys):
+    with pytest.raises(SystemExit) as exc:
+        eval_cli.main(["--task", "handover_kitchen", "--policy", str(checkpoint), "--samples", "0"])
+    assert exc.value.code == 2 and "num_action_samples" in capsys.readouterr().err
 
 
 def test_eval_rejects_a_frame_the_policy_was_not_trained_in(checkpoint, capsys):

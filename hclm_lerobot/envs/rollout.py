@@ -158,6 +158,9 @@ class AsyncChunkPolicy:
         chunk_blend_steps: K, the actions of a new chunk cross-faded from the previous chunk
             (module docstring); 0: off. ``n_action_steps + K`` must not exceed the actions a chunk
             holds from the current observation on, ``horizon - n_obs_steps + 1``.
+        num_action_samples: chunks sampled per request and reduced to one
+            (``HCLMDiffusionConfig.num_action_samples``); None: the checkpoint's.
+        action_sample_reduction: ``"mean"`` or ``"medoid"``; None: the checkpoint's.
     """
 
     def __init__(
@@ -168,6 +171,8 @@ class AsyncChunkPolicy:
         n_action_steps: int | None = None,
         action_smoothing_window: int | None = None,
         chunk_blend_steps: int = 0,
+        num_action_samples: int | None = None,
+        action_sample_reduction: str | None = None,
     ) -> None:
         import torch
 
@@ -188,6 +193,10 @@ class AsyncChunkPolicy:
             config = replace(config, n_action_steps=n_action_steps)
         if action_smoothing_window is not None:  # inference-time too (ConfigError if not odd / too long)
             config = replace(config, action_smoothing_window=action_smoothing_window)
+        if num_action_samples is not None:  # inference-time (ConfigError if < 1)
+            config = replace(config, num_action_samples=num_action_samples)
+        if action_sample_reduction is not None:
+            config = replace(config, action_sample_reduction=action_sample_reduction)
         self.n_action_steps = config.n_action_steps  # executed per chunk
         self.blend_steps = int(chunk_blend_steps)
         available = config.horizon - config.n_obs_steps + 1
@@ -272,7 +281,9 @@ class AsyncChunkPolicy:
         if sched.arrives(step):
             self._take_chunk()
         if sched.should_request(step):
-            noise = self._torch.randn((1, self.config.horizon, STATE_DIM), generator=self._generator)
+            noise = self._torch.randn(
+                (self.config.num_action_samples, self.config.horizon, STATE_DIM), generator=self._generator
+            )
             self._future = self._executor.submit(self._infer, list(self._window), noise)
             sched.requested(step)
         if sched.arrives(step):

@@ -59,6 +59,18 @@ def build_parser() -> argparse.ArgumentParser:
         default=0,
         help="cross-fade the first K actions of each new chunk from the previous chunk's (0: off)",
     )
+    p.add_argument(
+        "--samples",
+        type=int,
+        default=None,
+        help="chunks sampled per inference and reduced to one, K (1: off; default: the policy's)",
+    )
+    p.add_argument(
+        "--sample-reduction",
+        choices=("mean", "medoid"),
+        default=None,
+        help="how the K chunks become one (default: the policy's; mean)",
+    )
     p.add_argument("--max-steps", type=int, default=None, help="end each trial after this many 20 Hz steps (a failure: max_steps)")
     p.add_argument("--camera-size", type=int, default=None, help="wrist image size [px] (default: the policy's; 128)")
     p.add_argument("--device", default=None, help="torch device for the policy (default: the checkpoint's if available, else cpu)")
@@ -102,6 +114,8 @@ def main(argv: list[str] | None = None) -> int:
                 n_action_steps=args.n_action_steps,
                 action_smoothing_window=args.action_smoothing,
                 chunk_blend_steps=args.chunk_blend,
+                num_action_samples=args.samples,
+                action_sample_reduction=args.sample_reduction,
             )
             frame = controller.frame.name
             if args.frame is not None and args.frame != frame:
@@ -158,6 +172,8 @@ def main(argv: list[str] | None = None) -> int:
         "latency_ms": args.latency_ms,
         "n_action_steps": controller.n_action_steps if args.policy != EXPERT else None,
         "chunk_blend_steps": controller.blend_steps if args.policy != EXPERT else None,
+        "num_action_samples": controller.config.num_action_samples if args.policy != EXPERT else None,
+        "action_sample_reduction": controller.config.action_sample_reduction if args.policy != EXPERT else None,
         "action_smoothing_window": controller.config.action_smoothing_window if args.policy != EXPERT else None,
         "latency_steps": delay,
         "steps": [r.steps for r in results],

@@ -22,6 +22,8 @@ from hclm_lerobot.geometry.canonical import Frame
 # Default wrist camera size is 128x128 (datasets.schema.DEFAULT_IMAGE_HW); a 112x112 random crop
 # (~88 %) is the usual diffusion-policy augmentation (84 of 96 in the original PushT setup).
 DEFAULT_CROP_SHAPE: tuple[int, int] = (112, 112)
+# How K sampled chunks become one (HCLMDiffusionConfig.action_sample_reduction).
+SAMPLE_REDUCTIONS: tuple[str, ...] = ("mean", "medoid")
 
 
 @PreTrainedConfig.register_subclass("hclm_diffusion")
@@ -89,6 +91,14 @@ class HCLMDiffusionConfig(DiffusionConfig):
     # (HCLMDiffusionModel.generate_actions, savgol_matrix).
     action_smoothing_window: int = 1
     action_smoothing_order: int = 2
+    # Inference-time consensus over K sampled chunks (HCLMDiffusionModel.reduce_samples): the U-Net
+    # denoises K chunks from K independent noises for the same observation, and the policy returns
+    # their elementwise mean ("mean": the per-entry sample noise shrinks by 1/sqrt(K), grippers
+    # become a majority vote through the binarisation) or the medoid, the sample closest to the
+    # others ("medoid": one sample, so a multi-modal distribution is never averaged across modes).
+    # 1 turns it off (one sample, as trained). Training is unchanged.
+    num_action_samples: int = 1
+    action_sample_reduction: str = "mean"
     # Exponential moving average of the weights (as in Chi et al.'s Diffusion Policy): after
     # optimiser step k = 0, 1, ... (``lerobot-train`` calls ``policy.update()``)
     # theta_ema <- d_k theta_ema + (1 - d_k) theta, d_k = min(ema_max_decay, 1 - (1 + k) ** -ema_power),
@@ -125,6 +135,10 @@ class HCLMDiffusionConfig(DiffusionConfig):
             raise ConfigError(f"{self.action_smoothing_window=} must be odd, in [1, {self.horizon=}] (1: off).")
         if w > 1 and not 0 <= k < w:
             raise ConfigError(f"{self.action_smoothing_order=} must lie in [0, {self.action_smoothing_window=}).")
+        if self.num_action_samples < 1:
+            raise ConfigError(f"{self.num_action_samples=} must be >= 1 (1: one sample, no consensus).")
+        if self.action_sample_reduction not in SAMPLE_REDUCTIONS:
+            raise ConfigError(f"{self.action_sample_reduction=} must be one of {SAMPLE_REDUCTIONS}.")
         if self.drop_n_last_frames is None:
             self.drop_n_last_frames = self.horizon - self.n_action_steps - self.n_obs_steps + 1
         if self.drop_n_last_frames < 0:

@@ -242,15 +242,42 @@ class HCLMDiffusionModel(DiffusionModel):
         out[..., idx] = torch.einsum("ij,bjc->bic", self.smoothing.to(chunk.dtype), chunk[..., idx])
         return out
 
+    def reduce_samples(self, samples: Tensor) -> Tensor:
+        """``(B, K, H, D)`` K sampled (normalised, network-space) chunks per observation -> ``(B, H, D)``.
+
+        ``mean``: ``x = (1/K) sum_k x_k``. ``medoid``: ``x = x_{k*}``, ``k* = argmin_k sum_j ||x_k - x_j||^2``
+        over the whole chunk (every entry; ties: the lowest k). K = 1 returns the sample itself.
+        Both commute with the residual-to-absolute map, which is per-entry affine.
+        """
+        if samples.shape[1] == 1:
+            return samples[:, 0]
+        if self.config.action_sample_reduction == "mean":
+            return samples.mean(dim=1)
+        flat = samples.flatten(start_dim=2)  # (B, K, H D)
+        cost = torch.cdist(flat, flat).pow(2).sum(dim=-1)  # (B, K)
+        best = cost.argmin(dim=1)
+        return samples[torch.arange(samples.shape[0], device=samples.device), best]
+
     def generate_actions(self, batch: dict[str, Tensor], noise: Tensor | None = None) -> Tensor:
-        """LeRobot's ``generate_actions`` with the whole sampled horizon smoothed (:meth:`smooth`)
+        """LeRobot's ``generate_actions`` with ``num_action_samples`` chunks per observation
+        reduced to one (:meth:`reduce_samples`; ``noise``, if given, holds ``B * K`` chunks, those of
+        observation b at ``b K ... b K + K - 1``), the whole sampled horizon smoothed (:meth:`smooth`)
         before the ``n_action_steps`` from the current observation are cut out, and, with
         relative actions, the residual positions turned back into absolute ones."""
         batch_size, n_obs_steps = batch[OBS_STATE].shape[:2]
         if n_obs_steps != self.config.n_obs_steps:
             raise ConfigError(f"the batch holds {n_obs_steps} observation steps; the policy reads {self.config.n_obs_steps}.")
         global_cond = self._prepare_global_conditioning(batch)
-        actions = self.smooth(self.conditional_sample(batch_size, global_cond=global_cond, noise=noise))
+        k = self.config.num_action_samples
+        if k > 1:  # K chunks per observation: sample (B K, H, D), consensus back to (B, H, D)
+            global_cond = global_cond.repeat_interleave(k, dim=0)
+        if noise is not None and noise.shape[0] != batch_size * k:
+            raise ConfigError(
+                f"noise holds {noise.shape[0]} chunks; {batch_size} observations x "
+                f"num_action_samples={k} need {batch_size * k}."
+            )
+        sampled = self.conditional_sample(batch_size * k, global_cond=global_cond, noise=noise)
+        actions = self.smooth(self.reduce_samples(sampled.reshape(batch_size, k, *sampled.shape[1:])))
         start = n_obs_steps - 1
         actions = actions[:, start:start + self.config.n_action_steps]
         if self.config.relative_actions:
