@@ -86,8 +86,10 @@ def test_table1_rerun_reuses_data_and_policies(table1_quick):
     first, out = table1_quick
     ckpt = out / "policies" / "carrying_BW" / "checkpoints" / "last" / "pretrained_model" / "model.safetensors"
     mtime = ckpt.stat().st_mtime_ns
-    res = _run(["table1", "--tasks", "carrying", "--locomotion", "ideal", "--reuse-data", "--reuse-policies"], out, timeout=1400)
+    res = _run(["table1", "--tasks", "carrying", "--locomotion", "ideal", "--reuse-data", "--reuse-policies",
+                "--samples", "2"], out, timeout=1400)
     assert ckpt.stat().st_mtime_ns == mtime
+    assert all(c["num_action_samples"] == 2 for c in res["cells"]) and all(c["num_action_samples"] == 1 for c in first["cells"])
     assert res["demos"] == first["demos"]
     assert all(c["train_wall_s"] < 1.0 for c in res["cells"]), res["cells"]
     assert len(res["cells"]) == 4
@@ -140,6 +142,8 @@ def test_openloop_quick(table1_quick, tmp_path):
     assert res["frames"] == 8 and res["frame"] == "W" and 0 < res["actions_compared"] <= 8 * 8 * 2
     assert 0.0 <= res["position_error_median_m"] <= res["position_error_p90_m"] <= res["position_error_max_m"]
     assert 0.0 <= res["gripper_mismatch_rate"] <= 1.0
+    assert 0.0 <= res["sampling_spread_median_m"] <= res["sampling_spread_p90_m"] and res["sampling_spread_mean_m"] > 0.0
+    assert res["num_action_samples"] == 1
     assert (tmp_path / "openloop.json").is_file()
 
 
@@ -161,6 +165,11 @@ def test_openloop_compares_every_unpadded_action_once(table1_quick):
     res = open_loop_errors(ckpt, root, frames=sum(lengths), seed=0, batch_size=256)
     assert res["frames"] == sum(lengths)
     assert res["actions_compared"] == expected
+    res8 = open_loop_errors(ckpt, root, frames=64, seed=0, samples=8)
+    res1 = open_loop_errors(ckpt, root, frames=64, seed=0, samples=1)
+    assert res8["num_action_samples"] == 8
+    # Averaging 8 independent draws: the spread of the consensus shrinks (~1/sqrt(8) for independent samples).
+    assert res8["sampling_spread_mean_m"] < 0.6 * res1["sampling_spread_mean_m"], (res8, res1)
 
 
 def test_max_tolerated_latency_counts_a_drop_of_exactly_the_tolerance_as_tolerated():

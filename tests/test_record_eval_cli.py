@@ -329,6 +329,8 @@ def test_trial_events_flag_an_empty_close_a_knocked_prop_and_a_stall():
         env = prop.copy()
         if t >= 0.5:
             env[0] += 0.05  # knocked 5 cm along x before the close at 1.0 s (the target never moves)
+        if t >= 1.5:
+            env[2] += 0.1  # lifted 10 cm
         if t < 0.5:
             ee = ee + 0.02  # 0.4 m/s, then still (within 1 cm: sway) from 0.5 s on
         else:
@@ -346,6 +348,10 @@ def test_trial_events_flag_an_empty_close_a_knocked_prop_and_a_stall():
     assert d["prop_shift_before_grasp_m"] == pytest.approx(0.05)
     assert d["longest_still_s"] == pytest.approx(39 * dt - 0.45, abs=1e-9)  # arrived at 0.45 s, still to 1.95 s
     assert CLOSE_CHECK_S < 39 * dt - 1.0
+    assert d["prop_rise_max_m"] == pytest.approx(0.1)
+    assert d["target_distance_min_m"] == pytest.approx(np.hypot(9.0 - 0.55, 9.0), abs=1e-4)  # nearest after the knock
+    assert d["target_distance_final_m"] == pytest.approx(np.hypot(9.0 - 0.55, 9.0), abs=1e-4)
+    assert TrialEvents(n_props=2, dt_s=dt).as_dict()["target_distance_min_m"] is None  # no targets: None
 
 
 @pytest.mark.parametrize(

@@ -347,7 +347,12 @@ class TrialEvents:
     * ``prop_shift_before_grasp_m``: how far the task's props had moved from their start when the
       first close was commanded (a prop knocked during the approach);
     * ``longest_still_s``: the longest stretch in which both EEs stayed within ``STILL_RADIUS_M`` of
-      where they were at its start (a stalled policy; the expert's longest is its final hold).
+      where they were at its start (a stalled policy; the expert's longest is its final hold);
+    * ``prop_rise_max_m``: the highest any prop rose above its start, ``max_t max_k (z_k(t) - z_k(0))``;
+    * with targets in the environment state (carrying's goal), ``target_distance_min_m`` and
+      ``target_distance_final_m``: the horizontal distance from each target to its nearest prop,
+      the largest over the targets, at its smallest over the episode and at the last observation
+      (a carry that never came near the goal, or came and left); None without targets.
     """
 
     def __init__(self, n_props: int, dt_s: float) -> None:
@@ -361,6 +366,9 @@ class TrialEvents:
         self.prop_shift_before_grasp_m: float | None = None
         self._still = 0.0
         self.longest_still_s = 0.0
+        self.prop_rise_max_m = 0.0
+        self.target_distance_min_m: float | None = None
+        self.target_distance_final_m: float | None = None
 
     def _props(self, obs) -> np.ndarray:
         return np.asarray(obs.env_state, dtype=float).reshape(-1, 7)[: self.n_props, :3]
@@ -370,6 +378,13 @@ class TrialEvents:
         props = self._props(obs)
         if self._props0 is None:
             self._props0 = props
+        if len(props):
+            self.prop_rise_max_m = max(self.prop_rise_max_m, float((props[:, 2] - self._props0[:, 2]).max()))
+        targets = np.asarray(obs.env_state, dtype=float).reshape(-1, 7)[self.n_props :, :2]
+        if len(targets) and len(props):
+            d = float(np.linalg.norm(targets[:, None, :] - props[None, :, :2], axis=-1).min(axis=1).max())
+            self.target_distance_final_m = d
+            self.target_distance_min_m = d if self.target_distance_min_m is None else min(self.target_distance_min_m, d)
         opening = np.asarray(obs.gripper_opening_m, dtype=float)
         closed = np.asarray(command) > 0.5
         for ev in list(self._held):  # a holding grasp: kept while closed, lost if the fingers meet
@@ -406,6 +421,9 @@ class TrialEvents:
             "closes": self.closes,
             "prop_shift_before_grasp_m": None if self.prop_shift_before_grasp_m is None else round(self.prop_shift_before_grasp_m, 4),
             "longest_still_s": round(self.longest_still_s, 3),
+            "prop_rise_max_m": round(self.prop_rise_max_m, 4),
+            "target_distance_min_m": None if self.target_distance_min_m is None else round(self.target_distance_min_m, 4),
+            "target_distance_final_m": None if self.target_distance_final_m is None else round(self.target_distance_final_m, 4),
         }
 
 

@@ -425,7 +425,9 @@ def run_compliance(args) -> dict:
 
 
 # -------------------------------------------------------------------------------------- openloop
-def open_loop_errors(policy_path: Path, dataset_root: Path, frames: int, seed: int, batch_size: int = 64) -> dict:
+def open_loop_errors(
+    policy_path: Path, dataset_root: Path, frames: int, seed: int, batch_size: int = 64, samples: int | None = None
+) -> dict:
     """Open-loop error of a checkpoint's executed actions on ``frames`` random frames of a dataset.
 
     For each sampled frame ``t`` the policy gets the dataset's observation window (``T_o`` steps,
@@ -434,6 +436,13 @@ def open_loop_errors(policy_path: Path, dataset_root: Path, frames: int, seed: i
     ``t .. t + T_a − 1`` in the policy's frame, after both went through the postprocessor (metric
     positions, binary grippers): per action and robot, the position error ``‖p̂ − p‖`` [m] and
     whether the gripper command differs. Padded actions (past an episode's end) are skipped.
+
+    The actions come from the policy's sampling model (the weight average, if it has one) with
+    ``samples`` chunks per observation reduced to one (``num_action_samples``; None: the
+    checkpoint's). A second, independent draw for the same frames gives the sampling spread
+    ``‖p̂_a − p̂_b‖ / √2`` per action and robot (``E‖a − b‖² = 2 tr Σ`` for two independent draws of
+    covariance Σ, so it estimates ``√(tr Σ)``: how far one executed target scatters around the
+    policy's mean for that observation).
     """
     import torch
     from lerobot.datasets import LeRobotDataset, LeRobotDatasetMetadata
@@ -442,8 +451,9 @@ def open_loop_errors(policy_path: Path, dataset_root: Path, frames: int, seed: i
     from hclm_lerobot.datasets.schema import GRIPPER_INDICES, POS_SLICES
     from hclm_lerobot.envs.rollout import AsyncChunkPolicy
 
-    controller = AsyncChunkPolicy(policy_path)
-    cfg, policy = controller.config, controller.policy
+    controller = AsyncChunkPolicy(policy_path, num_action_samples=samples)
+    cfg, model = controller.config, controller.policy.sampling_model
+    k = cfg.num_action_samples
     repo_id = f"local/{Path(dataset_root).name}"
     delta = resolve_delta_timestamps(cfg, LeRobotDatasetMetadata(repo_id, root=dataset_root))
     ds = LeRobotDataset(repo_id, root=dataset_root, delta_timestamps=delta)
@@ -451,7 +461,7 @@ def open_loop_errors(policy_path: Path, dataset_root: Path, frames: int, seed: i
     idx = rng.choice(len(ds), size=min(frames, len(ds)), replace=False)
     generator = torch.Generator().manual_seed(seed)
     start = cfg.n_obs_steps - 1  # the chunk's action for "now" (generate_actions' first)
-    pos_err, grip_wrong = [], []
+    pos_err, grip_wrong, spread = [], [], []
     for b in range(0, len(idx), batch_size):
         items = [ds[int(i)] for i in idx[b : b + batch_size]]
         batch = {k: torch.stack([it[k] for it in items]) for k in items[0] if isinstance(items[0][k], torch.Tensor)}
@@ -459,20 +469,25 @@ def open_loop_errors(policy_path: Path, dataset_root: Path, frames: int, seed: i
         model_in = dict(batch)
         if cfg.image_features:
             model_in["observation.images"] = torch.stack([batch[k] for k in cfg.image_features], dim=-4)
-        noise = torch.randn((len(items), cfg.horizon, batch["action"].shape[-1]), generator=generator)
+        shape = (len(items) * k, cfg.horizon, batch["action"].shape[-1])
+        noise, noise_b = torch.randn(shape, generator=generator), torch.randn(shape, generator=generator)
         with torch.inference_mode():
-            pred = controller.post(policy.diffusion.generate_actions(model_in, noise=noise)).numpy()
+            pred = controller.post(model.generate_actions(model_in, noise=noise)).numpy()
+            pred_b = controller.post(model.generate_actions(model_in, noise=noise_b)).numpy()
             truth = controller.post(batch["action"][:, start : start + cfg.n_action_steps]).numpy()
         valid = ~batch["action_is_pad"][:, start : start + cfg.n_action_steps].numpy()
         for sl, g in zip(POS_SLICES, GRIPPER_INDICES, strict=True):
             pos_err.append(np.linalg.norm(pred[..., sl] - truth[..., sl], axis=-1)[valid])
+            spread.append((np.linalg.norm(pred[..., sl] - pred_b[..., sl], axis=-1) / np.sqrt(2.0))[valid])
             grip_wrong.append((pred[..., g] != truth[..., g])[valid])
     controller.close()
-    e, g = np.concatenate(pos_err), np.concatenate(grip_wrong)
+    e, g, sp = np.concatenate(pos_err), np.concatenate(grip_wrong), np.concatenate(spread)
     return {
-        "frames": int(len(idx)), "actions_compared": int(e.size), "frame": cfg.frame,
+        "frames": int(len(idx)), "actions_compared": int(e.size), "frame": cfg.frame, "num_action_samples": k,
         "position_error_median_m": float(np.median(e)), "position_error_p90_m": float(np.quantile(e, 0.9)),
         "position_error_max_m": float(e.max()), "gripper_mismatch_rate": float(g.mean()),
+        "sampling_spread_median_m": float(np.median(sp)), "sampling_spread_p90_m": float(np.quantile(sp, 0.9)),
+        "sampling_spread_mean_m": float(sp.mean()),
     }
 
 
@@ -480,9 +495,10 @@ def run_openloop(args) -> dict:
     if args.policy is None or args.dataset_root is None:
         raise SystemExit("hclm-experiment openloop needs --policy CHECKPOINT and --dataset-root DATASET")
     frames = 8 if args.quick else args.frames
-    res = open_loop_errors(args.policy, args.dataset_root, frames, args.seed)
+    res = open_loop_errors(args.policy, args.dataset_root, frames, args.seed, samples=args.samples)
     print(
-        f"openloop: median {100 * res['position_error_median_m']:.2f} cm, p90 {100 * res['position_error_p90_m']:.2f} cm, "
+        f"openloop (K={res['num_action_samples']}): median {100 * res['position_error_median_m']:.2f} cm, "
+        f"p90 {100 * res['position_error_p90_m']:.2f} cm, spread {100 * res['sampling_spread_median_m']:.2f} cm, "
         f"gripper mismatch {100 * res['gripper_mismatch_rate']:.1f} % over {res['actions_compared']} actions",
         file=sys.stderr,
     )
@@ -524,8 +540,10 @@ def _table1_frame(args, task: str, frame: str, root: Path) -> list[dict]:
         res = _run_module("hclm_lerobot.scripts.eval", [
             "--task", task, "--orientation", orientation, "--frame", frame, "--policy", str(ckpt),
             "--trials", str(args.trials), "--seed", str(args.seed + 1000), "--locomotion", args.locomotion, "--json",
+            *(["--samples", str(args.samples)] if args.samples is not None else []),
         ], threads=args.threads)
         cells.append({"task": task, "frame": frame, "orientation": orientation, "successes": res["successes"],
+                      "num_action_samples": res.get("num_action_samples"),
                       "trials": res["trials"], "failures": res.get("failures", {}), "seeds": res.get("seeds"),
                       "failure_modes": res.get("failure_modes"),
                       "train_wall_s": round(train_s, 1), "eval_wall_s": res.get("wall_s")})
@@ -691,6 +709,7 @@ def build_parser() -> argparse.ArgumentParser:
             s.add_argument("--policy", type=Path, default=None, help="hclm_diffusion checkpoint (pretrained_model folder)")
             s.add_argument("--dataset-root", type=Path, default=None, help="a dataset recorded by hclm-record")
             s.add_argument("--frames", type=int, default=512, help="random frames to predict from")
+            s.add_argument("--samples", type=int, default=None, help="chunks per observation reduced to one, K (default: the policy's)")
         if name == "obstacle":
             s.add_argument("--trials", type=int, default=1, help="seeded episodes (seed, seed + 1, ...); --quick: 1")
         if name == "compliance":
@@ -715,6 +734,8 @@ def build_parser() -> argparse.ArgumentParser:
             s.add_argument("--frames", default="W,BW", help="policies to train and evaluate: W, BW or both")
             s.add_argument("--ema", action=argparse.BooleanOptionalAction, default=True,
                            help="train with an EMA of the weights (--policy.use_ema; --no-ema: the session-4 runs)")
+            s.add_argument("--samples", type=int, default=None,
+                           help="chunks sampled per inference and averaged, K (hclm-eval --samples; default: the policy's)")
             s.add_argument("--reuse-policies", action="store_true", help="evaluate the checkpoints already under OUTPUT_DIR/policies instead of training")
             s.add_argument("--prediction-type", choices=("epsilon", "sample"), default="sample",
                            help="diffusion target; 'sample' learns much faster from few CPU steps")
