@@ -244,6 +244,9 @@ def test_registered_and_found_by_naming_convention():
         {"ema_max_decay": 1.0},
         {"num_action_samples": 0},
         {"action_sample_reduction": "median"},
+        {"translation_augmentation_m": -0.1},
+        {"translation_augmentation_m": float("nan")},
+        {"translation_augmentation_m": 0.1, "relative_actions": False},
     ],
 )
 def test_invalid_config_raises(kwargs):
@@ -535,6 +538,73 @@ def test_k_sample_chunk_spread_shrinks_and_wrong_noise_is_refused(meta, batch):
         with torch.no_grad():
             policy.diffusion.generate_actions(one, noise=torch.randn(3, cfg.horizon, 16))
     policy.diffusion.config.num_action_samples = 1
+
+
+# --- Translation augmentation -----------------------------------------------------------------------
+def test_translation_augmentation_shifts_every_metric_position_and_nothing_else(meta, batch):
+    """With an offset d per sample: the metric EE positions (state and action) and every prop/target
+    position of the environment state move by d exactly (checked through the dataset's own min/max
+    statistics); quaternions and grippers are untouched; the residual targets and prop-EE features
+    the U-Net sees are invariant; random offsets are horizontal and within [-a, a]."""
+    a = 0.1
+    cfg, policy, pre, _ = _policy_and_processors(meta, use_images=False, translation_augmentation_m=a)
+    model = policy.diffusion
+    processed = pre(dict(batch))
+    b = processed[schema.OBS_STATE].shape[0]
+    d = torch.stack([torch.linspace(-a, a, b), torch.linspace(a, -a, b), torch.zeros(b)], dim=1)
+    out = model.augment_translation(processed, offset_m=d)
+
+    def metric(x_n, key):  # MIN_MAX inverse from the raw dataset statistics, independent of position_affine
+        lo, hi = (torch.as_tensor(np.asarray(meta.stats[f"{key}"][k]), dtype=torch.float32) for k in ("min", "max"))
+        return lo + (x_n + 1.0) * (hi - lo) / 2.0
+
+    pos = list(POSITION_INDICES)
+    other = [i for i in range(16) if i not in pos]
+    for key, x, y in ((schema.OBS_STATE, processed[schema.OBS_STATE], out[schema.OBS_STATE]),
+                      (schema.ACTION, processed[schema.ACTION], out[schema.ACTION])):
+        shift = metric(y, key)[..., pos] - metric(x, key)[..., pos]
+        torch.testing.assert_close(shift, d.repeat(1, 2)[:, None].expand_as(shift), atol=2e-5, rtol=0)
+        torch.testing.assert_close(y[..., other], x[..., other], atol=0, rtol=0)
+    env_x, env_y = processed[schema.OBS_ENV_STATE], out[schema.OBS_ENV_STATE]  # identity-normalised: metric
+    n_props = env_x.shape[-1] // 7
+    for k in range(n_props):
+        torch.testing.assert_close(env_y[..., 7 * k : 7 * k + 3] - env_x[..., 7 * k : 7 * k + 3],
+                                   d[:, None].expand(-1, env_x.shape[1], -1), atol=1e-5, rtol=0)
+        torch.testing.assert_close(env_y[..., 7 * k + 3 : 7 * k + 7], env_x[..., 7 * k + 3 : 7 * k + 7], atol=0, rtol=0)
+    torch.testing.assert_close(model.to_relative(out[schema.ACTION], out[schema.OBS_STATE])[..., pos],
+                               model.to_relative(processed[schema.ACTION], processed[schema.OBS_STATE])[..., pos], atol=2e-4, rtol=0)
+    torch.testing.assert_close(model.object_relative(out[schema.OBS_STATE], out[schema.OBS_ENV_STATE]),
+                               model.object_relative(processed[schema.OBS_STATE], processed[schema.OBS_ENV_STATE]), atol=2e-4, rtol=0)
+    torch.manual_seed(0)
+    rnd = model.augment_translation(processed)
+    shift = metric(rnd[schema.OBS_STATE], schema.OBS_STATE)[:, 0, :3] - metric(processed[schema.OBS_STATE], schema.OBS_STATE)[:, 0, :3]
+    assert float(shift[:, :2].abs().max()) <= a + 1e-4 and float(shift[:, :2].abs().max()) > 0.5 * a
+    assert float(shift[:, 2].abs().max()) < 1e-5
+
+
+def test_translation_augmentation_acts_in_training_only(meta, batch):
+    """compute_loss draws offsets in train mode only: in eval mode the loss is that of the plain model."""
+    cfg, policy, pre, _ = _policy_and_processors(meta, use_images=False, translation_augmentation_m=0.2)
+    _, plain, _, _ = _policy_and_processors(meta, use_images=False)
+    plain.load_state_dict(policy.state_dict())
+    processed = pre(dict(batch))
+    losses = {}
+    for name, p, train in (("aug_eval", policy, False), ("plain", plain, False), ("aug_train", policy, True)):
+        p.train(train)
+        torch.manual_seed(1)
+        losses[name] = p.diffusion.compute_loss(dict(processed)).item()
+    assert losses["aug_eval"] == losses["plain"]
+    # In train mode it is the plain loss of the shifted batch (the same random stream: offsets, then noise).
+    plain.train()
+    torch.manual_seed(1)
+    shifted = policy.diffusion.augment_translation(dict(processed))
+    assert plain.diffusion.compute_loss(shifted).item() == losses["aug_train"]
+    assert losses["aug_train"] != losses["plain"]
+
+
+def test_translation_augmentation_without_prop_statistics_is_refused(meta):
+    with pytest.raises(ConfigError, match="object_relative_features"):
+        _policy_and_processors(meta, use_images=False, translation_augmentation_m=0.1, object_relative_features=False)
 
 
 # --- Weight averaging (EMA) --------------------------------------------------------------------------

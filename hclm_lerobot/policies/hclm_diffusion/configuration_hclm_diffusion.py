@@ -99,6 +99,15 @@ class HCLMDiffusionConfig(DiffusionConfig):
     # 1 turns it off (one sample, as trained). Training is unchanged.
     num_action_samples: int = 1
     action_sample_reduction: str = "mean"
+    # Training-time translation augmentation (HCLMDiffusionModel.augment_translation): every training
+    # sample's scene is shifted by one random horizontal offset d ~ U([-a, a]^2) (policy-frame x, y;
+    # z untouched: the floor and table heights are the task's), added to both EE positions of every
+    # observation step, to every prop and target position of the environment state and to the
+    # action targets. Residual actions and prop-EE features are unchanged by it; what it takes away
+    # is the absolute position of a fixed target (carrying's goal) as an episode key: a network fed
+    # 50 episodes, each with its own fixed goal, can recall an episode by its goal's coordinates
+    # and fail on an unseen one. 0 turns it off. Needs relative_actions (the position statistics).
+    translation_augmentation_m: float = 0.0
     # Exponential moving average of the weights (as in Chi et al.'s Diffusion Policy): after
     # optimiser step k = 0, 1, ... (``lerobot-train`` calls ``policy.update()``)
     # theta_ema <- d_k theta_ema + (1 - d_k) theta, d_k = min(ema_max_decay, 1 - (1 + k) ** -ema_power),
@@ -139,6 +148,10 @@ class HCLMDiffusionConfig(DiffusionConfig):
             raise ConfigError(f"{self.num_action_samples=} must be >= 1 (1: one sample, no consensus).")
         if self.action_sample_reduction not in SAMPLE_REDUCTIONS:
             raise ConfigError(f"{self.action_sample_reduction=} must be one of {SAMPLE_REDUCTIONS}.")
+        if not (0.0 <= self.translation_augmentation_m < float("inf")):
+            raise ConfigError(f"{self.translation_augmentation_m=} must be a finite length >= 0 [m] (0: off).")
+        if self.translation_augmentation_m > 0.0 and not self.relative_actions:
+            raise ConfigError("translation_augmentation_m > 0 needs relative_actions=True (it shifts metric positions).")
         if self.drop_n_last_frames is None:
             self.drop_n_last_frames = self.horizon - self.n_action_steps - self.n_obs_steps + 1
         if self.drop_n_last_frames < 0:

@@ -151,6 +151,11 @@ class HCLMDiffusionModel(DiffusionModel):
                 enc = self.rgb_encoder[0] if config.use_separate_rgb_encoder_per_camera else self.rgb_encoder
                 dim += enc.feature_dim * len(config.image_features)
             self.unet = DiffusionConditionalUnet1d(config, global_cond_dim=dim * config.n_obs_steps)
+        if config.translation_augmentation_m > 0.0 and env is not None and not self.n_props:
+            raise ConfigError(
+                "translation_augmentation_m shifts the environment state's positions, which needs their "
+                "statistics: keep object_relative_features=True."
+            )
         smooth = torch.tensor(
             savgol_matrix(config.horizon, config.action_smoothing_window, config.action_smoothing_order),
             dtype=torch.float32,
@@ -224,7 +229,37 @@ class HCLMDiffusionModel(DiffusionModel):
         rel = self.object_relative(batch[OBS_STATE], batch[OBS_ENV_STATE])
         return torch.cat([cond.reshape(B, T, -1), rel], dim=-1).flatten(start_dim=1)
 
+    def augment_translation(self, batch: dict[str, Tensor], offset_m: Tensor | None = None) -> dict[str, Tensor]:
+        """The batch with each sample's scene shifted horizontally by ``d_b`` [m] (normalised inputs in, out).
+
+        ``d_b = (u_x, u_y, 0)``, ``u ~ U(-a, a)``, ``a = config.translation_augmentation_m`` (or the
+        given ``offset_m`` (B, 3)), is added in metric units to both EE positions of every
+        observation step and action, and to every position of the environment state (props and
+        targets); in normalised units ``x_n += d / scale`` per entry (:func:`position_affine`).
+        Quaternions, grippers and images are unchanged.
+        """
+        self._check_stats()
+        state = batch[OBS_STATE]
+        if offset_m is None:
+            u = torch.rand(state.shape[0], 3, device=state.device, dtype=state.dtype) * 2.0 - 1.0
+            offset_m = u * self.config.translation_augmentation_m
+            offset_m[:, 2] = 0.0
+        d = offset_m.to(state.dtype)
+        out = dict(batch)
+        ee = d.repeat(1, len(POSITION_INDICES) // 3)[:, None]  # (B, 1, 6): the same shift for both EEs
+        out[OBS_STATE] = state.clone()
+        out[OBS_STATE][..., self.position_index] += ee / self.state_pos_scale
+        if ACTION in batch:
+            out[ACTION] = batch[ACTION].clone()
+            out[ACTION][..., self.position_index] += ee / self.action_pos_scale
+        if self.n_props and OBS_ENV_STATE in batch:
+            out[OBS_ENV_STATE] = batch[OBS_ENV_STATE].clone()
+            out[OBS_ENV_STATE][..., self.prop_index] += d.repeat(1, self.n_props)[:, None] / self.env_pos_scale
+        return out
+
     def compute_loss(self, batch: dict[str, Tensor]) -> Tensor:
+        if self.config.translation_augmentation_m > 0.0 and self.training:
+            batch = self.augment_translation(batch)
         if self.config.relative_actions:
             batch = {**batch, ACTION: self.to_relative(batch[ACTION], batch[OBS_STATE])}
         return super().compute_loss(batch)
