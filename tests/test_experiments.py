@@ -89,7 +89,7 @@ def test_table1_rerun_reuses_data_and_policies(table1_quick):
     res = _run(["table1", "--tasks", "carrying", "--locomotion", "ideal", "--reuse-data", "--reuse-policies",
                 "--samples", "2"], out, timeout=1400)
     assert ckpt.stat().st_mtime_ns == mtime
-    assert all(c["num_action_samples"] == 2 for c in res["cells"]) and all(c["num_action_samples"] == 1 for c in first["cells"])
+    assert all(c["num_action_samples"] == 2 for c in res["cells"]) and all(c["num_action_samples"] == 8 for c in first["cells"])  # the default
     assert res["demos"] == first["demos"]
     assert all(c["train_wall_s"] < 1.0 for c in res["cells"]), res["cells"]
     assert len(res["cells"]) == 4
@@ -143,7 +143,7 @@ def test_openloop_quick(table1_quick, tmp_path):
     assert 0.0 <= res["position_error_median_m"] <= res["position_error_p90_m"] <= res["position_error_max_m"]
     assert 0.0 <= res["gripper_mismatch_rate"] <= 1.0
     assert 0.0 <= res["sampling_spread_median_m"] <= res["sampling_spread_p90_m"] and res["sampling_spread_mean_m"] > 0.0
-    assert res["num_action_samples"] == 1
+    assert res["num_action_samples"] == 8  # the policy's default
     assert (tmp_path / "openloop.json").is_file()
 
 

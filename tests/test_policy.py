@@ -52,6 +52,7 @@ TINY = dict(
     spatial_softmax_num_keypoints=8,
     crop_shape=None,
     num_inference_steps=5,
+    num_action_samples=1,  # one sample per observation, so a test's noise (B, H, 16) fixes the chunk; K > 1 is tested on its own
 )
 
 
@@ -218,6 +219,7 @@ def test_registered_and_found_by_naming_convention():
     pre, post = make_pre_post_processors(cfg)  # make_hclm_diffusion_pre_post_processors, by name
     assert any(isinstance(step, HCLMSelectFrameProcessorStep) for step in pre.steps)
     assert cfg.noise_scheduler_type == "DDIM" and cfg.num_inference_steps == 10
+    assert cfg.num_action_samples == 8 and cfg.action_sample_reduction == "mean" and cfg.translation_augmentation_m == 0.0
     assert cfg.pretrained_backbone_weights is None and cfg.use_group_norm
     assert cfg.drop_n_last_frames == cfg.horizon - cfg.n_action_steps - cfg.n_obs_steps + 1
 

@@ -96,8 +96,11 @@ class HCLMDiffusionConfig(DiffusionConfig):
     # their elementwise mean ("mean": the per-entry sample noise shrinks by 1/sqrt(K), grippers
     # become a majority vote through the binarisation) or the medoid, the sample closest to the
     # others ("medoid": one sample, so a multi-modal distribution is never averaged across modes).
-    # 1 turns it off (one sample, as trained). Training is unchanged.
-    num_action_samples: int = 1
+    # 1 turns it off (one sample, as trained). Training is unchanged. Default 8 (mean): the sampled
+    # targets scatter by ~5 mm (p90 of sqrt(tr Sigma), open loop) around the policy's own mean, about
+    # the grasps' clearance; with K = 8 handover_warehouse went from 3/20 and 4/20 to 12/20 and 14/20
+    # on the same checkpoint (docs/RESULTS.md §3.6). A chunk then costs ~2x the compute of one.
+    num_action_samples: int = 8
     action_sample_reduction: str = "mean"
     # Training-time translation augmentation (HCLMDiffusionModel.augment_translation): every training
     # sample's scene is shifted by one random horizontal offset d ~ U([-a, a]^2) (policy-frame x, y;
