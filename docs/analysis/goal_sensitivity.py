@@ -1,6 +1,7 @@
 """Which observation feature turns a BW carrying policy away from the goal (docs/RESULTS.md §3.6).
 
-Runs one legged carrying trial with a checkpoint (capturing the policy's observation windows), then,
+Runs one legged carrying trial with a checkpoint (capturing the policy's observation windows; K = the
+policy's own unless --trial-samples), then,
 at the chosen times, predicts the mean of 32 sampled chunks from (a) the trial's own window and
 (b) the same window with one feature group replaced by that of the nearest dataset frame (nearest
 in both EE positions and the rod position), keeping the trial's own motion over the history. It
@@ -54,14 +55,17 @@ def main() -> None:
     p.add_argument("--dataset-root", type=Path, required=True)
     p.add_argument("--seed", type=int, default=1018)
     p.add_argument("--times", default="8.5,9.5", help="comma-separated trial times [s]")
-    p.add_argument("--samples", type=int, default=32)
+    p.add_argument("--samples", type=int, default=32, help="chunks averaged per probe")
+    p.add_argument("--trial-samples", type=int, default=None, help="K of the trial itself (default: the policy's)")
     args = p.parse_args()
     times = [float(t) for t in args.times.split(",")]
 
-    policy = AsyncChunkPolicy(args.policy, num_action_samples=args.samples)
-    capture = _Capture(policy)
+    trial_policy = AsyncChunkPolicy(args.policy, num_action_samples=args.trial_samples)
+    capture = _Capture(trial_policy)
     session = Session(SessionConfig(task="carrying", orientation="nominal", locomotion="legged"))
-    run_trial(session, policy, args.seed, max_steps=int(20 * max(times)) + 2, logger=capture)
+    run_trial(session, trial_policy, args.seed, max_steps=int(20 * max(times)) + 2, logger=capture)
+    trial_policy.close()
+    policy = AsyncChunkPolicy(args.policy, num_action_samples=args.samples)
 
     df = pd.read_parquet(next((args.dataset_root / "data").rglob("*.parquet")))
     S = np.stack(df["observation.state"].to_numpy()).astype(np.float32)
