@@ -11,10 +11,13 @@ caller — ``lerobot-eval``'s per-step queue included — sees the same action s
 Always run the model between the preprocessor and postprocessor made by
 ``make_pre_post_processors``; its raw output is a normalised action.
 
-Two more, both in :class:`HCLMDiffusionPolicy` / :class:`HCLMDiffusionModel`: an exponential
+Four more, in :class:`HCLMDiffusionPolicy` / :class:`HCLMDiffusionModel`: an exponential
 moving average of the weights that samples the actions (``config.use_ema``, updated through
-LeRobot's ``policy.update()`` hook), and an optional Savitzky-Golay smoothing of every sampled
-chunk (``config.action_smoothing_window``, :func:`savgol_matrix`).
+LeRobot's ``policy.update()`` hook); a consensus over ``config.num_action_samples`` chunks sampled
+for the same observation (their mean, or their medoid; :meth:`HCLMDiffusionModel.reduce_samples`);
+an optional Savitzky-Golay smoothing of every sampled chunk (``config.action_smoothing_window``,
+:func:`savgol_matrix`); and an optional training-time horizontal translation of every sample's
+scene (``config.translation_augmentation_m``, :meth:`HCLMDiffusionModel.augment_translation`).
 """
 
 from __future__ import annotations
