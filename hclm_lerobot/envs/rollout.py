@@ -370,17 +370,14 @@ class TrialEvents:
         self.target_distance_min_m: float | None = None
         self.target_distance_final_m: float | None = None
 
-    def _props(self, obs) -> np.ndarray:
-        return np.asarray(obs.env_state, dtype=float).reshape(-1, 7)[: self.n_props, :3]
-
     def observe(self, t_s: float, obs, command: np.ndarray) -> None:
         """Record the observation of time ``t_s`` and the gripper command sent after it."""
-        props = self._props(obs)
+        positions = np.asarray(obs.env_state, dtype=float).reshape(-1, 7)[:, :3]  # props, then targets
+        props, targets = positions[: self.n_props], positions[self.n_props :, :2]
         if self._props0 is None:
-            self._props0 = props
+            self._props0 = props.copy()
         if len(props):
             self.prop_rise_max_m = max(self.prop_rise_max_m, float((props[:, 2] - self._props0[:, 2]).max()))
-        targets = np.asarray(obs.env_state, dtype=float).reshape(-1, 7)[self.n_props :, :2]
         if len(targets) and len(props):
             d = float(np.linalg.norm(targets[:, None, :] - props[None, :, :2], axis=-1).min(axis=1).max())
             self.target_distance_final_m = d

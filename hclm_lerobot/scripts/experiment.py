@@ -453,7 +453,7 @@ def open_loop_errors(
 
     controller = AsyncChunkPolicy(policy_path, num_action_samples=samples)
     cfg, model = controller.config, controller.policy.sampling_model
-    k = cfg.num_action_samples
+    n_samples = cfg.num_action_samples
     repo_id = f"local/{Path(dataset_root).name}"
     delta = resolve_delta_timestamps(cfg, LeRobotDatasetMetadata(repo_id, root=dataset_root))
     ds = LeRobotDataset(repo_id, root=dataset_root, delta_timestamps=delta)
@@ -469,7 +469,7 @@ def open_loop_errors(
         model_in = dict(batch)
         if cfg.image_features:
             model_in["observation.images"] = torch.stack([batch[k] for k in cfg.image_features], dim=-4)
-        shape = (len(items) * k, cfg.horizon, batch["action"].shape[-1])
+        shape = (len(items) * n_samples, cfg.horizon, batch["action"].shape[-1])
         noise, noise_b = torch.randn(shape, generator=generator), torch.randn(shape, generator=generator)
         with torch.inference_mode():
             pred = controller.post(model.generate_actions(model_in, noise=noise)).numpy()
@@ -483,7 +483,7 @@ def open_loop_errors(
     controller.close()
     e, g, sp = np.concatenate(pos_err), np.concatenate(grip_wrong), np.concatenate(spread)
     return {
-        "frames": int(len(idx)), "actions_compared": int(e.size), "frame": cfg.frame, "num_action_samples": k,
+        "frames": int(len(idx)), "actions_compared": int(e.size), "frame": cfg.frame, "num_action_samples": n_samples,
         "position_error_median_m": float(np.median(e)), "position_error_p90_m": float(np.quantile(e, 0.9)),
         "position_error_max_m": float(e.max()), "gripper_mismatch_rate": float(g.mean()),
         "sampling_spread_median_m": float(np.median(sp)), "sampling_spread_p90_m": float(np.quantile(sp, 0.9)),
