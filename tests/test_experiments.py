@@ -34,10 +34,9 @@ def test_push_quick(tmp_path):
     t = series["t"]
     before = [d for ti, d in zip(t, series["base_dev_m"]) if ti < task["push_at_s"]]
     after = [d for ti, d in zip(t, series["base_dev_m"]) if ti > task["push_at_s"] + 0.2]
-    # Same seed: the runs agree until the push (to 1 mm: a same-seed rerun is bit-identical,
-    # tests/test_reproducibility.py, but the run with the push attached drifts from the unpushed
-    # one by ~1e-13 m before it starts, see docs/RESULTS.md §6), then the push moves the base by centimetres.
-    assert max(before) < 1e-3 and max(after) > 1e-2
+    # Same seed: the runs agree exactly until the push (legged episodes are bit-reproducible,
+    # tests/test_reproducibility.py), then the push moves the base by centimetres.
+    assert max(before) == 0.0 and max(after) > 1e-2
     assert (tmp_path / "push_task_heatmap.png").stat().st_size > 1000
     assert (tmp_path / "push_task_timeseries.png").stat().st_size > 1000
 

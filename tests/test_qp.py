@@ -19,6 +19,7 @@ from hclm_lerobot.wbc.qp import (
     base_velocity_task,
     build_qp,
     heading_velocity_constraint,
+    polish_active_set,
     posture_task,
     velocity_bounds,
 )
@@ -138,6 +139,88 @@ def test_warm_start_equals_cold_solve() -> None:
         nu_cold = VelocityQP(CFG).solve(problem)
         np.testing.assert_allclose(nu_warm, nu_cold, atol=1e-6)
         q = q + CFG.dt_s * nu_warm[6:]
+
+
+def _kkt_residuals(problem, nu: np.ndarray) -> tuple[float, float]:
+    """Independent optimality check of ``nu``: the stationarity residual of a non-negative least
+    squares fit of the multipliers (upper-active bounds λ >= 0, lower-active <= 0; rows and box
+    entries within 1e-7 of a bound), and the largest bound violation."""
+    from scipy.optimize import lsq_linear
+
+    rows = np.vstack([problem.C, np.eye(12)])
+    lo, hi = np.concatenate([problem.l, problem.lb]), np.concatenate([problem.u, problem.ub])
+    val = rows @ nu
+    at_up, at_lo = val >= hi - 1e-7, val <= lo + 1e-7
+    grad = problem.H @ nu + problem.g
+    act = at_up | at_lo
+    if not act.any():
+        return float(np.abs(grad).max()), float(max(0.0, (lo - val).max(), (val - hi).max()))
+    A = rows[act].T
+    lb_l = np.where(at_up[act], 0.0, -np.inf)
+    ub_l = np.where(at_lo[act] & ~at_up[act], 0.0, np.inf)
+    fit = lsq_linear(A, -grad, bounds=(lb_l, ub_l), tol=1e-14)
+    return float(np.abs(A @ fit.x + grad).max()), float(max(0.0, (lo - val).max(), (val - hi).max()))
+
+
+def test_polish_is_the_kkt_point_on_random_active_sets() -> None:
+    """Invariant: the polished ν satisfies the KKT conditions to 1e-9 (scipy's bounded least squares
+    fits the multipliers independently), while proxsuite's own ν is within its 1e-9 tolerance;
+    exercised with box and row constraints active (large targets, heading rows)."""
+    solver = VelocityQP(CFG)
+    n_rows_active = n_polished = 0
+    for seed in range(60):
+        rng = np.random.default_rng(500 + seed)
+        q = rng.uniform(Q_LOWER, Q_UPPER)
+        problem = build_qp(_random_tasks(rng, 3.0), velocity_bounds(q, CFG), CFG,
+                           [heading_velocity_constraint(float(rng.uniform(-3, 3)), CFG)])
+        solver.solve(problem)
+        x, z = np.array(solver._qp.results.x), np.array(solver._qp.results.z)
+        nu = polish_active_set(problem, x, z, CFG.eps_abs)
+        if nu is None:
+            continue
+        n_polished += 1
+        n_rows_active += int((np.abs(z[:problem.C.shape[0]]) > 0).any())
+        stat, viol = _kkt_residuals(problem, nu)
+        assert stat < 1e-9 and viol < 1e-9, (seed, stat, viol)
+        np.testing.assert_allclose(nu, x, atol=1e-6)
+    assert n_polished >= 55 and n_rows_active >= 5  # both paths of the polish were exercised
+
+
+def test_polish_rejects_a_wrong_active_set() -> None:
+    """Invariant: duals naming a bound that is not active at the optimum give None (the caller then
+    keeps the solver's own snapped ν), and so does a singular system."""
+    tasks = _random_tasks(np.random.default_rng(3), 0.05)
+    problem = build_qp(tasks, velocity_bounds(Q_NOMINAL, CFG), CFG)
+    nu = VelocityQP(CFG).solve(problem)
+    z = np.zeros(12)  # nothing active: the polish is the damped least squares
+    np.testing.assert_allclose(polish_active_set(problem, nu, z, CFG.eps_abs), _damped_least_squares(tasks, CFG.damping),
+                               atol=1e-12)
+    z[6] = 1.0  # "joint 0 at its upper rate bound": far from it here
+    assert polish_active_set(problem, nu, z, CFG.eps_abs) is None
+    singular = problem._replace(H=np.zeros((12, 12)))
+    assert polish_active_set(singular, nu, np.zeros(12), CFG.eps_abs) is None
+
+
+def test_solve_is_a_deterministic_function_of_the_problem() -> None:
+    """Invariant: fresh solvers (other heap layouts) return bit-identical ν for the same problems, and
+    the polished ν is used (proxsuite alone differs in the last bits from one solver object to the next)."""
+    problems = []
+    for seed in range(40):
+        rng = np.random.default_rng(900 + seed)
+        problems.append(build_qp(_random_tasks(rng, 2.0), velocity_bounds(rng.uniform(Q_LOWER, Q_UPPER), CFG), CFG,
+                                 [heading_velocity_constraint(float(rng.uniform(-3, 3)), CFG)]))
+    runs, polished, keep = [], 0, []
+    for r in range(4):
+        solver = VelocityQP(CFG)
+        out = []
+        for p in problems:
+            keep.append(np.empty(1 + 7 * r))  # shift the allocations between runs
+            out.append(solver.solve(p))
+            polished += solver.polished
+        runs.append(np.array(out))
+    for other in runs[1:]:
+        np.testing.assert_array_equal(other, runs[0])
+    assert polished >= 0.9 * 4 * len(problems)
 
 
 def test_dimension_mismatch_raises() -> None:

@@ -2,8 +2,10 @@
 
 Legged contact dynamics amplify any floating-point difference (a 1e-18 difference in one QP
 solution grows to centimetres within seconds), so this checks the whole stack at once: layout
-sampling, settling, MPC, QP (whose solution is snapped to a grid, ``wbc/qp.py``), the walking
-policy and MuJoCo, through the grasp (~6.5 s) into the carry.
+sampling, settling, MPC, QP (whose solution is re-solved on its active set with numpy and
+snapped to a grid, ``wbc/qp.py``), the walking policy and MuJoCo, through the grasp (~6.5 s) into
+the carry. The subprocess runs the episode first in its process, the in-process run does not:
+with the snap alone (no polish) the two parted at 8.6 s for this seed.
 """
 
 import hashlib
@@ -12,13 +14,14 @@ import sys
 
 import numpy as np
 
-STEPS = 170  # 8.5 s at 20 Hz: approach, grasp, lift
+STEPS = 200  # 10 s at 20 Hz: approach, grasp, lift, into the carry
+SEED = 1  # without the QP's active-set polish, its first episode in a process left the others at 8.6 s
 
 _SCRIPT = f"""
 import hashlib, numpy as np
 from hclm_lerobot.tasks.session import Session, SessionConfig
 s = Session(SessionConfig(task="carrying", locomotion="legged", render_cameras=False))
-s.reset(3)
+s.reset({SEED})
 q = []
 for _ in range({STEPS}):
     a = s.expert_action(); s.step(a.pos, a.quat, a.gripper); q.append(s.scene.data.qpos.copy())
@@ -40,9 +43,9 @@ def test_legged_episode_is_bit_reproducible_within_and_across_processes():
     from hclm_lerobot.tasks.session import Session, SessionConfig
 
     session = Session(SessionConfig(task="carrying", locomotion="legged", render_cameras=False))
-    first = _trajectory(session, 3)
+    first = _trajectory(session, SEED)
     other = _trajectory(session, 4)  # another episode in between: nothing carries over
-    again = _trajectory(session, 3)
+    again = _trajectory(session, SEED)
     session.close()
     assert np.abs(first - other).max() > 1e-3  # a different seed is a different episode
     np.testing.assert_array_equal(first, again)

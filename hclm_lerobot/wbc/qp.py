@@ -336,6 +336,68 @@ def build_qp(
     return QPProblem(H, g, lb, ub, C_all, l_all, u_all)
 
 
+# Duals of magnitude up to this count as zero in the active-set polish: proxsuite leaves values down to
+# 1e-46 on inactive bounds; those of active ones were >= 6.5e-6 over a legged carrying episode.
+_DUAL_ZERO = 1e-15
+
+
+def polish_active_set(problem: QPProblem, x: np.ndarray, z: np.ndarray, eps_abs: float) -> np.ndarray | None:
+    """The exact minimiser on the active set of a solver's solution, or None where it does not check.
+
+    With ``z`` proxsuite's duals (the rows of ``C`` first, then the box; ``z > 0``: the upper bound
+    is active, ``z < 0``: the lower; ``|z| <= _DUAL_ZERO`` counts as inactive), the active constraints ``A ν = b`` (rows of ``C`` and of the
+    identity at the bound their dual's sign names) give the KKT system::
+
+        [H  Aᵀ] [ν]   [−g]
+        [A  0 ] [λ] = [ b]
+
+    solved with ``numpy.linalg.solve``. The result is returned only if it is the same optimum: finite,
+    within ``10·eps_abs`` of every bound, with multipliers of the signs the active set assumed
+    (``λ >= −10·eps_abs`` at upper, ``<= 10·eps_abs`` at lower bounds) and within 1e-6 of ``x``.
+    A singular system (dependent active rows) or a failed check returns None.
+    """
+    H, g, lb, ub = problem.H, problem.g, problem.lb, problem.ub
+    n_in = problem.C.shape[0]
+    z_in, z_box = z[:n_in], z[n_in:]
+    on_box = np.abs(z_box) > _DUAL_ZERO
+    up_box = z_box > 0.0
+    nu = np.where(up_box, ub, lb)  # the active box entries; the free ones are solved for below
+    tol = 10.0 * eps_abs
+    try:
+        if not (np.abs(z_in) > _DUAL_ZERO).any():
+            # Only bounds active (the usual case): eliminate the fixed entries B, solve for the free F,
+            # H_FF ν_F = −g_F − H_FB ν_B; then the bounds' multipliers λ_B = −(H ν + g)_B.
+            free = ~on_box
+            nu[free] = np.linalg.solve(H[np.ix_(free, free)], -g[free] - H[np.ix_(free, on_box)] @ nu[on_box])
+            lam = -(H[on_box] @ nu + g[on_box])
+            upper = up_box[on_box]
+        else:
+            on_in = np.abs(z_in) > _DUAL_ZERO
+            up_in = z_in > 0.0
+            A = np.concatenate((problem.C[on_in], np.eye(N_V)[on_box]))
+            b = np.concatenate((np.where(up_in, problem.u, problem.l)[on_in], nu[on_box]))
+            m = A.shape[0]
+            K = np.zeros((N_V + m, N_V + m))
+            K[:N_V, :N_V] = H
+            K[:N_V, N_V:] = A.T
+            K[N_V:, :N_V] = A
+            sol = np.linalg.solve(K, np.concatenate((-g, b)))
+            nu, lam = sol[:N_V], sol[N_V:]
+            upper = np.concatenate((up_in[on_in], up_box[on_box]))
+    except np.linalg.LinAlgError:
+        return None
+    Cnu = problem.C @ nu
+    if not (
+        np.isfinite(nu).all() and np.isfinite(lam).all()
+        and (nu >= lb - tol).all() and (nu <= ub + tol).all()
+        and (Cnu >= problem.l - tol).all() and (Cnu <= problem.u + tol).all()
+        and (lam[upper] >= -tol).all() and (lam[~upper] <= tol).all()
+        and np.abs(nu - x).max() <= 1e-6
+    ):
+        return None
+    return nu
+
+
 _SNAP = 2.0**36  # 1 / the grid the QP solution is snapped to (see VelocityQP.solve)
 
 
@@ -351,6 +413,7 @@ class VelocityQP:
         self.cfg = cfg if cfg is not None else VelocityQPConfig()
         self._qp: proxsuite.proxqp.dense.QP | None = None
         self._n_in = -1
+        self.polished = False  # whether the last solve's result came from the active-set polish
 
     def reset(self) -> None:
         """Forget the solver object and its warm start (the next solve is cold)."""
@@ -412,11 +475,16 @@ class VelocityQP:
         if status != proxsuite.proxqp.PROXQP_SOLVED or nu.shape != (N_V,) or not np.isfinite(nu).all():
             self.reset()
             raise SolverError(f"velocity QP not solved (status {status}); the controller should hold this tick")
-        # Snap to a 2^-36 grid (1.5e-11, below eps_abs): proxsuite's dense solve is not
-        # bit-deterministic (the same problem with the same warm start differed by ~1e-18 from one
-        # call to the next, cause inside proxsuite not identified), and legged contact dynamics
-        # amplify that to centimetres within seconds. The snapped result is the same unless a value
-        # lies within the solver's noise of a grid midpoint (a residual divergence is still seen
-        # occasionally: docs/RESULTS.md §6).
+        # proxsuite's dense solve is not a deterministic function of its inputs: the same problem
+        # in a fresh solver object returns results differing in the last bits (~1e-15; in about a
+        # third of the solves of a legged episode), and legged contact dynamics amplify that to
+        # centimetres within seconds. The active-set polish re-solves the KKT system of the
+        # constraints proxsuite found active with numpy (deterministic), so the result depends on
+        # proxsuite only through which constraints are active; the 2^-36 snap (1.5e-11, below
+        # eps_abs) stays for the fallback path.
+        polished = polish_active_set(problem, nu, np.asarray(self._qp.results.z, dtype=float), self.cfg.eps_abs)
+        self.polished = polished is not None
+        if polished is not None:
+            nu = polished
         nu = np.round(nu * _SNAP) / _SNAP
         return np.minimum(np.maximum(nu, problem.lb, out=nu), problem.ub, out=nu)  # clip into [lb, ub]
