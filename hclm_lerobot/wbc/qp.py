@@ -50,6 +50,7 @@ from typing import NamedTuple
 
 import numpy as np
 import proxsuite
+from scipy.linalg.lapack import dposv as _dposv
 
 from hclm_lerobot.errors import ConfigError, GeometryError, SolverError
 from hclm_lerobot.sim.arx5_params import N_ARM, Q_LOWER, Q_UPPER, QD_LIMIT
@@ -345,55 +346,80 @@ def polish_active_set(problem: QPProblem, x: np.ndarray, z: np.ndarray, eps_abs:
     """The exact minimiser on the active set of a solver's solution, or None where it does not check.
 
     With ``z`` proxsuite's duals (the rows of ``C`` first, then the box; ``z > 0``: the upper bound
-    is active, ``z < 0``: the lower; ``|z| <= _DUAL_ZERO`` counts as inactive), the active constraints ``A ν = b`` (rows of ``C`` and of the
-    identity at the bound their dual's sign names) give the KKT system::
+    is active, ``z < 0``: the lower; ``|z| <= _DUAL_ZERO`` counts as inactive), the active
+    constraints ``A ν = b`` (rows of ``C`` and of the identity at the bound their dual's sign
+    names) give the KKT system::
 
         [H  Aᵀ] [ν]   [−g]
         [A  0 ] [λ] = [ b]
 
-    solved with ``numpy.linalg.solve``. The result is returned only if it is the same optimum: finite,
+    solved by LAPACK (Cholesky on the free entries when only bounds are active, the usual case; LU
+    on the whole system otherwise), which returns the same bits for the same inputs, unlike
+    proxsuite. The result is returned only if it is the same optimum: finite,
     within ``10·eps_abs`` of every bound, with multipliers of the signs the active set assumed
     (``λ >= −10·eps_abs`` at upper, ``<= 10·eps_abs`` at lower bounds) and within 1e-6 of ``x``.
     A singular system (dependent active rows) or a failed check returns None.
     """
-    H, g, lb, ub = problem.H, problem.g, problem.lb, problem.ub
+    H, g, lb, ub, C = problem.H, problem.g, problem.lb, problem.ub, problem.C
+    n_in = C.shape[0]
+    z_box = z[n_in:]
+    on = np.abs(z_box) > _DUAL_ZERO
+    up = z_box > 0.0
+    tol = 10.0 * eps_abs
+    if n_in and (np.abs(z[:n_in]) > _DUAL_ZERO).any():
+        return _polish_with_rows(problem, x, z, tol)
+    # Only bounds active (the usual case). Fixing the active entries B at their bounds leaves
+    # H_FF ν_F = −g_F − H_FB ν_B for the free ones F; written as one symmetric positive definite
+    # system (rows and columns of B replaced by the identity) for LAPACK's Cholesky solve.
+    nu_b = np.where(on, np.where(up, ub, lb), 0.0)
+    K = H.copy()
+    K[on] = 0.0
+    K[:, on] = 0.0
+    K[on, on] = 1.0
+    rhs = -g - H @ nu_b
+    rhs[on] = nu_b[on]
+    _, nu, info = _dposv(K, rhs)
+    if info != 0:
+        return None
+    nu[on] = nu_b[on]
+    # Box multipliers λ_B = −(H ν + g)_B: >= 0 at upper, <= 0 at lower bounds.
+    grad = H @ nu + g
+    dual_ok = not (np.where(up, -grad, grad)[on] < -tol).any()
+    if not (dual_ok and _primal_ok(problem, nu, x, tol)):
+        return None
+    return nu
+
+
+def _primal_ok(problem: QPProblem, nu: np.ndarray, x: np.ndarray, tol: float) -> bool:
+    """``nu`` finite, within ``tol`` of every bound and within 1e-6 of the solver's ``x`` (NaN fails)."""
+    box = np.maximum(problem.lb - nu, nu - problem.ub).max()
+    near = np.abs(nu - x).max()
+    if problem.C.shape[0]:
+        Cnu = problem.C @ nu
+        box = max(box, np.maximum(problem.l - Cnu, Cnu - problem.u).max())
+    return bool(box <= tol and near <= 1e-6)
+
+
+def _polish_with_rows(problem: QPProblem, x: np.ndarray, z: np.ndarray, tol: float) -> np.ndarray | None:
+    """:func:`polish_active_set` when rows of ``C`` are active too: the full KKT system, LU-solved."""
     n_in = problem.C.shape[0]
     z_in, z_box = z[:n_in], z[n_in:]
-    on_box = np.abs(z_box) > _DUAL_ZERO
-    up_box = z_box > 0.0
-    nu = np.where(up_box, ub, lb)  # the active box entries; the free ones are solved for below
-    tol = 10.0 * eps_abs
+    on_in, on_box = np.abs(z_in) > _DUAL_ZERO, np.abs(z_box) > _DUAL_ZERO
+    up_in, up_box = z_in > 0.0, z_box > 0.0
+    A = np.concatenate((problem.C[on_in], np.eye(N_V)[on_box]))
+    b = np.concatenate((np.where(up_in, problem.u, problem.l)[on_in], np.where(up_box, problem.ub, problem.lb)[on_box]))
+    m = A.shape[0]
+    K = np.zeros((N_V + m, N_V + m))
+    K[:N_V, :N_V] = problem.H
+    K[:N_V, N_V:] = A.T
+    K[N_V:, :N_V] = A
     try:
-        if not (np.abs(z_in) > _DUAL_ZERO).any():
-            # Only bounds active (the usual case): eliminate the fixed entries B, solve for the free F,
-            # H_FF ν_F = −g_F − H_FB ν_B; then the bounds' multipliers λ_B = −(H ν + g)_B.
-            free = ~on_box
-            nu[free] = np.linalg.solve(H[np.ix_(free, free)], -g[free] - H[np.ix_(free, on_box)] @ nu[on_box])
-            lam = -(H[on_box] @ nu + g[on_box])
-            upper = up_box[on_box]
-        else:
-            on_in = np.abs(z_in) > _DUAL_ZERO
-            up_in = z_in > 0.0
-            A = np.concatenate((problem.C[on_in], np.eye(N_V)[on_box]))
-            b = np.concatenate((np.where(up_in, problem.u, problem.l)[on_in], nu[on_box]))
-            m = A.shape[0]
-            K = np.zeros((N_V + m, N_V + m))
-            K[:N_V, :N_V] = H
-            K[:N_V, N_V:] = A.T
-            K[N_V:, :N_V] = A
-            sol = np.linalg.solve(K, np.concatenate((-g, b)))
-            nu, lam = sol[:N_V], sol[N_V:]
-            upper = np.concatenate((up_in[on_in], up_box[on_box]))
+        sol = np.linalg.solve(K, np.concatenate((-problem.g, b)))
     except np.linalg.LinAlgError:
         return None
-    Cnu = problem.C @ nu
-    if not (
-        np.isfinite(nu).all() and np.isfinite(lam).all()
-        and (nu >= lb - tol).all() and (nu <= ub + tol).all()
-        and (Cnu >= problem.l - tol).all() and (Cnu <= problem.u + tol).all()
-        and (lam[upper] >= -tol).all() and (lam[~upper] <= tol).all()
-        and np.abs(nu - x).max() <= 1e-6
-    ):
+    nu, lam = sol[:N_V], sol[N_V:]
+    upper = np.concatenate((up_in[on_in], up_box[on_box]))
+    if (np.where(upper, lam, -lam) < -tol).any() or not _primal_ok(problem, nu, x, tol):
         return None
     return nu
 
