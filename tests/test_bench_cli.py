@@ -61,3 +61,14 @@ def test_bench_help_exits_cleanly():
     proc = subprocess.run([*_bench_command(), "--help"], cwd=REPO_ROOT, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0
     assert "--quick" in proc.stdout and "--json" in proc.stdout and "--seconds" in proc.stdout
+
+
+def test_progress_reports_into_a_log_file_too():
+    """The CLIs' progress bar writes when stderr is not a terminal (a log file, CI)."""
+    import io
+
+    from hclm_lerobot.scripts._cli import progress
+
+    log = io.StringIO()  # isatty() is False, as for a redirected stderr
+    assert list(progress(range(3), desc="runs", file=log)) == [0, 1, 2]
+    assert "runs" in log.getvalue() and "3/3" in log.getvalue()

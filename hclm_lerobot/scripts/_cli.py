@@ -25,3 +25,17 @@ def emit(result: dict, as_json: bool) -> None:
         for key, value in result.items():
             sys.stdout.write(f"{key}: {json.dumps(value, default=_default)}\n")
     sys.stdout.flush()
+
+
+def progress(iterable=None, **kwargs: Any):
+    """A ``tqdm`` bar on stderr that also reports when stderr is a log file, not a terminal.
+
+    (``tqdm(disable=None)`` switches itself off without a TTY, so a long run redirected to a file
+    printed nothing until its end.) Off a terminal it redraws at most every 10 s.
+    """
+    from tqdm import tqdm
+
+    kwargs.setdefault("file", sys.stderr)
+    if not kwargs["file"].isatty():
+        kwargs.setdefault("mininterval", 10.0)
+    return tqdm(iterable, **kwargs)

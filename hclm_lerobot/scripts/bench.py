@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hclm_lerobot.scripts._cli import emit
+from hclm_lerobot.scripts._cli import emit, progress
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
@@ -100,8 +100,7 @@ def _timed(fn: Callable, sink: list[float]) -> Callable:
 
 def bench_wbc(sim_seconds: float) -> dict:
     """Walk both robots with moving arms through the full WBC (legged, MPC on); see the module doc."""
-    from tqdm import tqdm
-
+    
     from hclm_lerobot.geometry import quat_mul, rpy_to_quat
     from hclm_lerobot.sim.scene import DualRobotScene
     from hclm_lerobot.wbc.controller import WBCConfig, WholeBodyController
@@ -125,7 +124,7 @@ def bench_wbc(sim_seconds: float) -> dict:
     n_waypoints = max(1, int(round(sim_seconds / cfg.waypoint_dt_s)))
     reactive_ms, mpc_ms = [], []
     t_wall = time.perf_counter()
-    for w in tqdm(range(n_waypoints), desc="hclm-bench wbc", file=sys.stderr, disable=None):
+    for w in progress(range(n_waypoints), desc="hclm-bench wbc"):
         t = (w + 1) * cfg.waypoint_dt_s
         phase = 2 * np.pi * ARM_SWING_HZ * t
         pos = p0 + np.array([WALK_SPEED_M_S * t, ARM_SWING_M * np.sin(phase), ARM_SWING_M * np.sin(2 * phase)])

@@ -15,9 +15,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
-from hclm_lerobot.scripts._cli import emit
+from hclm_lerobot.scripts._cli import emit, progress
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -53,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     session.reset(args.seed)
     errors, f_int = [], []
     video = None if args.no_video else VideoWriter(video_path, fps=round(20 / args.video_every))
-    progress = tqdm(total=round(session.time_limit_s * 20), desc="hclm-demo", file=sys.stderr, disable=None)
+    bar = progress(total=round(session.time_limit_s * 20), desc="hclm-demo")
     step = 0
     try:
         while not session.outcome.done:
@@ -67,9 +66,9 @@ def main(argv: list[str] | None = None) -> int:
             if video is not None and step % args.video_every == 0:
                 video.append(compose_frame(session.scene.render_third_person(), list(obs.images)))
             step += 1
-            progress.update(1)
+            bar.update(1)
     finally:
-        progress.close()
+        bar.close()
         if video is not None:
             video.close()
         if logger is not None:

@@ -34,10 +34,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from hclm_lerobot.errors import ConfigError
-from hclm_lerobot.scripts._cli import emit
+from hclm_lerobot.scripts._cli import emit, progress
 
 
 def _plt():
@@ -129,7 +128,7 @@ def run_task_push(args, forces, durations) -> dict:
     session = Session(SessionConfig(task=args.task, locomotion=args.locomotion, render_cameras=False))
     cells, nominal = [], {}
     try:
-        bar = tqdm(total=len(seeds) * (1 + len(forces) * len(durations)), desc=f"push on {args.task}", file=sys.stderr, disable=None)
+        bar = progress(total=len(seeds) * (1 + len(forces) * len(durations)), desc=f"push on {args.task}")
         for seed in seeds:
             nominal[seed] = task_push_episode(session, 0.0, 0.1, seed, args.push_at_s)
             bar.update()
@@ -201,7 +200,7 @@ def run_push(args) -> dict:
     forces = PUSH_FORCES_N if not args.quick else (50.0, 100.0)
     durations = PUSH_DURATIONS_S if not args.quick else (0.2,)
     results = []
-    for f in tqdm(forces, desc="push", file=sys.stderr, disable=None):
+    for f in progress(forces, desc="push"):
         for d in durations:
             results.append(push_trial(f, d, args.seed, locomotion=args.locomotion))
     baseline = push_trial(0.0, 0.2, args.seed, locomotion=args.locomotion)
@@ -286,7 +285,7 @@ def obstacle_trial(seed: int, locomotion: str, t_appear_s: float) -> dict:
     session.reset(seed, perturbations=[SuddenObstacle(tuple(centre), OBSTACLE_RADIUS_M, t_appear_s)])
     base_xy, ee_err, h_min = [], [], float("inf")
     rho = session.controller.config.mpc.robot_radius_m + session.controller.config.mpc.margin_m
-    progress = tqdm(total=round(session.time_limit_s * 20), desc=f"obstacle seed {seed}", file=sys.stderr, disable=None)
+    bar = progress(total=round(session.time_limit_s * 20), desc=f"obstacle seed {seed}")
     while not session.outcome.done:
         act = session.expert_action()
         session.step(act.pos, act.quat, act.gripper)
@@ -296,8 +295,8 @@ def obstacle_trial(seed: int, locomotion: str, t_appear_s: float) -> dict:
         if session.perturbation_state.get("obstacle_on"):
             d = np.linalg.norm(o.base_pos[0, :2] - centre)
             h_min = min(h_min, d * d - (OBSTACLE_RADIUS_M + rho) ** 2)
-        progress.update(1)
-    progress.close()
+        bar.update(1)
+    bar.close()
     base_xy, ee_err = np.array(base_xy), np.array(ee_err)
     out = {
         "seed": seed, "success": bool(session.outcome.success), "failure": session.outcome.reason,
@@ -394,7 +393,7 @@ def run_compliance(args) -> dict:
     tasks = ("carrying", "handover_kitchen") if not args.quick else ("carrying",)
     wbc = WBCConfig(closed_chain_servo_kp_scale=args.servo_kp_scale, closed_chain_servo_kv_scale=args.servo_kv_scale)
     runs = []
-    for task in tqdm(tasks, desc="compliance", file=sys.stderr, disable=None):
+    for task in progress(tasks, desc="compliance"):
         for adm in (True, False):
             runs.append(compliance_trial(task, adm, args.seed, args.drift_rate, args.locomotion, wbc=wbc))
     plt = _plt()
