@@ -189,3 +189,17 @@ def test_latency_rejects_bad_latencies(latencies, message, tmp_path):
         capture_output=True, text=True, timeout=120,
     )
     assert out.returncode != 0 and message in out.stderr
+
+
+def test_table1_passes_the_unet_widths_to_training(monkeypatch, tmp_path):
+    import hclm_lerobot.scripts.experiment as ex
+
+    calls = []
+    monkeypatch.setattr(ex, "_run_module", lambda module, argv, **kw: calls.append(argv))
+    args = ex.build_parser().parse_args(["table1", "--down-dims", "128,256", "--step-embed-dim", "64"])
+    ex._train_table1_policy(args, "carrying", "BW", tmp_path / "data", tmp_path / "run")
+    assert "--policy.down_dims=[128,256]" in calls[0] and "--policy.diffusion_step_embed_dim=64" in calls[0]
+    ex._train_table1_policy(ex.build_parser().parse_args(["table1"]), "carrying", "BW", tmp_path, tmp_path)
+    assert not any(a.startswith(("--policy.down_dims", "--policy.diffusion_step")) for a in calls[1])
+    with pytest.raises(SystemExit):
+        ex.build_parser().parse_args(["table1", "--down-dims", "128,x"])

@@ -518,6 +518,8 @@ def _train_table1_policy(args, task: str, frame: str, root: Path, run_dir: Path)
         f"--policy.scheduler_warmup_steps={min(500, args.train_steps // 10)}",
         f"--policy.prediction_type={args.prediction_type}", f"--policy.optimizer_lr={args.lr}",
         f"--policy.use_ema={'true' if args.ema else 'false'}",
+        *([f"--policy.down_dims=[{','.join(map(str, args.down_dims))}]"] if args.down_dims else []),
+        *([f"--policy.diffusion_step_embed_dim={args.step_embed_dim}"] if args.step_embed_dim else []),
     ], threads=args.threads, parse_json=False)
 
 
@@ -591,7 +593,7 @@ def run_table1(args) -> dict:
     summary = {"experiment": "table1", "cells": cells, "table_markdown": table, "locomotion": args.locomotion,
                "demos": demos, "train_steps": args.train_steps, "batch_size": args.batch_size, "lr": args.lr,
                "prediction_type": args.prediction_type, "trials": args.trials, "seed": args.seed,
-               "demo_noise_m": args.demo_noise_m}
+               "demo_noise_m": args.demo_noise_m, "down_dims": args.down_dims, "step_embed_dim": args.step_embed_dim}
     _write_json(out / "table1.json", summary)
     return summary
 
@@ -680,6 +682,17 @@ def _run_module(module: str, argv: list[str], threads: int | None = None, parse_
     return json.loads(last)
 
 
+def _int_list(text: str) -> tuple[int, ...]:
+    """``"128,256"`` -> ``(128, 256)``; anything else is an argparse error."""
+    try:
+        dims = tuple(int(t) for t in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of integers") from None
+    if not dims or min(dims) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: widths must be >= 1")
+    return dims
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hclm-experiment", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="experiment", required=True)
@@ -738,6 +751,10 @@ def build_parser() -> argparse.ArgumentParser:
             s.add_argument("--reuse-policies", action="store_true", help="evaluate the checkpoints already under OUTPUT_DIR/policies instead of training")
             s.add_argument("--prediction-type", choices=("epsilon", "sample"), default="sample",
                            help="diffusion target; 'sample' learns much faster from few CPU steps")
+            s.add_argument("--down-dims", type=_int_list, default=None,
+                           help="U-Net stage widths, e.g. 128,256 (--policy.down_dims; default: the policy's 64,128)")
+            s.add_argument("--step-embed-dim", type=int, default=None,
+                           help="diffusion-step embedding width (--policy.diffusion_step_embed_dim; default: the policy's 32)")
     return p
 
 
