@@ -2,7 +2,7 @@
 
 Legged contact dynamics amplify any floating-point difference (a 1e-18 difference in one QP
 solution grows to centimetres within seconds), so this checks the whole stack at once: layout
-sampling, settling, MPC, QP (whose solution is re-solved on its active set with numpy and
+sampling, settling, MPC, QP (whose solution is re-solved on its active set by LAPACK and
 snapped to a grid, ``wbc/qp.py``), the walking policy and MuJoCo, through the grasp (~6.5 s) into
 the carry. The subprocess runs the episode first in its process, the in-process run does not:
 with the snap alone (no polish) the two parted at 8.6 s for this seed.

@@ -505,7 +505,7 @@ class VelocityQP:
         # in a fresh solver object returns results differing in the last bits (~1e-15; in about a
         # third of the solves of a legged episode), and legged contact dynamics amplify that to
         # centimetres within seconds. The active-set polish re-solves the KKT system of the
-        # constraints proxsuite found active with numpy (deterministic), so the result depends on
+        # constraints proxsuite found active with LAPACK (deterministic), so the result depends on
         # proxsuite only through which constraints are active; the 2^-36 snap (1.5e-11, below
         # eps_abs) stays for the fallback path.
         polished = polish_active_set(problem, nu, np.asarray(self._qp.results.z, dtype=float), self.cfg.eps_abs)
