@@ -203,3 +203,6 @@ def test_table1_passes_the_unet_widths_to_training(monkeypatch, tmp_path):
     assert not any(a.startswith(("--policy.down_dims", "--policy.diffusion_step")) for a in calls[1])
     with pytest.raises(SystemExit):
         ex.build_parser().parse_args(["table1", "--down-dims", "128,x"])
+    for bad in (["--down-dims", "128,0"], ["--step-embed-dim", "0"], ["--step-embed-dim", "x"]):
+        with pytest.raises(SystemExit):
+            ex.build_parser().parse_args(["table1", *bad])

@@ -100,7 +100,6 @@ def _timed(fn: Callable, sink: list[float]) -> Callable:
 
 def bench_wbc(sim_seconds: float) -> dict:
     """Walk both robots with moving arms through the full WBC (legged, MPC on); see the module doc."""
-    
     from hclm_lerobot.geometry import quat_mul, rpy_to_quat
     from hclm_lerobot.sim.scene import DualRobotScene
     from hclm_lerobot.wbc.controller import WBCConfig, WholeBodyController

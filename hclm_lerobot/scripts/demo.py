@@ -10,7 +10,6 @@ success and tracking figures (one JSON object as the last stdout line with ``--j
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 

@@ -682,15 +682,20 @@ def _run_module(module: str, argv: list[str], threads: int | None = None, parse_
     return json.loads(last)
 
 
-def _int_list(text: str) -> tuple[int, ...]:
-    """``"128,256"`` -> ``(128, 256)``; anything else is an argparse error."""
+def _positive_int(text: str) -> int:
+    """``"64"`` -> ``64``; not an integer, or < 1, is an argparse error (before anything is recorded)."""
     try:
-        dims = tuple(int(t) for t in text.split(","))
+        value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of integers") from None
-    if not dims or min(dims) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
         raise argparse.ArgumentTypeError(f"{text!r}: widths must be >= 1")
-    return dims
+    return value
+
+
+def _int_list(text: str) -> tuple[int, ...]:
+    """``"128,256"`` -> ``(128, 256)``, each as :func:`_positive_int`."""
+    return tuple(_positive_int(t) for t in text.split(","))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -753,7 +758,7 @@ def build_parser() -> argparse.ArgumentParser:
                            help="diffusion target; 'sample' learns much faster from few CPU steps")
             s.add_argument("--down-dims", type=_int_list, default=None,
                            help="U-Net stage widths, e.g. 128,256 (--policy.down_dims; default: the policy's 64,128)")
-            s.add_argument("--step-embed-dim", type=int, default=None,
+            s.add_argument("--step-embed-dim", type=_positive_int, default=None,
                            help="diffusion-step embedding width (--policy.diffusion_step_embed_dim; default: the policy's 32)")
     return p
 

@@ -367,7 +367,7 @@ def polish_active_set(problem: QPProblem, x: np.ndarray, z: np.ndarray, eps_abs:
     up = z_box > 0.0
     tol = 10.0 * eps_abs
     if n_in and (np.abs(z[:n_in]) > _DUAL_ZERO).any():
-        return _polish_with_rows(problem, x, z, tol)
+        return _polish_with_rows(problem, x, z, on, up, tol)
     # Only bounds active (the usual case). Fixing the active entries B at their bounds leaves
     # H_FF ν_F = −g_F − H_FB ν_B for the free ones F; written as one symmetric positive definite
     # system (rows and columns of B replaced by the identity) for LAPACK's Cholesky solve.
@@ -400,12 +400,13 @@ def _primal_ok(problem: QPProblem, nu: np.ndarray, x: np.ndarray, tol: float) ->
     return bool(box <= tol and near <= 1e-6)
 
 
-def _polish_with_rows(problem: QPProblem, x: np.ndarray, z: np.ndarray, tol: float) -> np.ndarray | None:
-    """:func:`polish_active_set` when rows of ``C`` are active too: the full KKT system, LU-solved."""
-    n_in = problem.C.shape[0]
-    z_in, z_box = z[:n_in], z[n_in:]
-    on_in, on_box = np.abs(z_in) > _DUAL_ZERO, np.abs(z_box) > _DUAL_ZERO
-    up_in, up_box = z_in > 0.0, z_box > 0.0
+def _polish_with_rows(
+    problem: QPProblem, x: np.ndarray, z: np.ndarray, on_box: np.ndarray, up_box: np.ndarray, tol: float
+) -> np.ndarray | None:
+    """:func:`polish_active_set` when rows of ``C`` are active too: the full KKT system, LU-solved
+    (``on_box`` / ``up_box``: the box's active and upper-bound masks, as the caller derived them)."""
+    z_in = z[: problem.C.shape[0]]
+    on_in, up_in = np.abs(z_in) > _DUAL_ZERO, z_in > 0.0
     A = np.concatenate((problem.C[on_in], np.eye(N_V)[on_box]))
     b = np.concatenate((np.where(up_in, problem.u, problem.l)[on_in], np.where(up_box, problem.ub, problem.lb)[on_box]))
     m = A.shape[0]
