@@ -21,6 +21,8 @@ from hclm_lerobot.wbc.qp import (
     heading_velocity_constraint,
     polish_active_set,
     posture_task,
+    relax_rows,
+    row_violation,
     velocity_bounds,
 )
 
@@ -286,3 +288,95 @@ def test_config_validation() -> None:
     limit = CFG.limits.velocity_limit
     np.testing.assert_allclose(limit[6:], QD_LIMIT)
     np.testing.assert_allclose(limit[:6], [math.hypot(0.6, 0.4), math.hypot(0.6, 0.4), 0.1, 0.3, 0.3, 1.0])
+
+
+def _infeasible_row_problem() -> tuple:
+    """``v_x >= 1`` (a row) against the box's ``v_x <= hypot(0.6, 0.4)``; the base task asks for 0."""
+    row = Constraint(np.eye(1, 12), np.array([1.0]), np.array([2.0]))
+    bounds = velocity_bounds(Q_NOMINAL, CFG)
+    return build_qp([base_velocity_task(np.zeros(6), 1.0)], bounds, CFG, [row]), bounds
+
+
+def test_relaxed_fallback_keeps_the_box_and_violates_the_rows_least() -> None:
+    """Invariant: on an infeasible problem the relaxed ν sits on the box edge nearest the row (the
+    least violation, 1 − 0.7211 m/s here, with ρ = 1e6 against a base-task weight of 1), the
+    other entries at the task's 0; the same bits from fresh solvers."""
+    problem, bounds = _infeasible_row_problem()
+    solver = VelocityQP(CFG)
+    with pytest.raises(SolverError):
+        solver.solve(problem)
+    nu, violation = solver.solve_relaxed(problem)
+    assert nu.shape == (12,)
+    assert nu[0] == bounds.upper[0]
+    np.testing.assert_allclose(nu[1:], 0.0, atol=1e-9)
+    assert violation == pytest.approx(1.0 - math.hypot(0.6, 0.4), abs=1e-9)
+    assert violation == pytest.approx(row_violation(problem, nu))
+    for _ in range(3):
+        np.testing.assert_array_equal(VelocityQP(CFG).solve_relaxed(problem)[0], nu)
+
+
+def test_relaxed_qp_is_the_penalised_minimiser() -> None:
+    """Invariant: ν of :func:`relax_rows` minimises ``f(ν) + ρ Σ_k dist(C_k ν, [l_k, u_k])²`` over the
+    box; checked against scipy's L-BFGS-B on that function of ν alone (no slacks), ρ = 50 so that
+    it is well conditioned, on random problems whose rows (a speed limit and a barrier-like row
+    ``a·v_xy >= b`` out of reach) cannot all hold."""
+    from scipy.optimize import minimize
+
+    cfg = VelocityQPConfig(relax_penalty=50.0)
+    checked = 0
+    for seed in range(12):
+        rng = np.random.default_rng(1300 + seed)
+        q = rng.uniform(Q_LOWER, Q_UPPER)
+        a = rng.normal(size=2)
+        a /= np.linalg.norm(a)
+        barrier = Constraint(np.concatenate([a, np.zeros(10)])[None], np.array([rng.uniform(0.8, 1.5)]), np.array([1e9]))
+        problem = build_qp(_random_tasks(rng, 1.0), velocity_bounds(q, cfg), cfg,
+                           [heading_velocity_constraint(float(rng.uniform(-3, 3)), cfg), barrier])
+        nu, violation = VelocityQP(cfg).solve_relaxed(problem)
+        rho = cfg.relax_penalty
+
+        def cost(x, p=problem):
+            cx = p.C @ x
+            d = np.maximum(p.l - cx, 0.0) - np.maximum(cx - p.u, 0.0)  # signed distance outside the row
+            return 0.5 * x @ p.H @ x + p.g @ x + rho * d @ d, p.H @ x + p.g - 2.0 * rho * p.C.T @ d
+
+        ref = minimize(cost, np.clip(np.zeros(12), problem.lb, problem.ub), jac=True, method="L-BFGS-B",
+                       bounds=list(zip(problem.lb, problem.ub, strict=True)),
+                       options={"ftol": 1e-15, "gtol": 1e-11, "maxiter": 20000, "maxcor": 30})
+        assert cost(nu)[0] <= ref.fun + 1e-9, (seed, cost(nu)[0], ref.fun)
+        np.testing.assert_allclose(nu, ref.x, atol=1e-4)
+        assert violation > 0.05  # the rows really could not hold
+        assert np.all(nu >= problem.lb) and np.all(nu <= problem.ub)
+        checked += 1
+    assert checked == 12
+
+
+def test_relaxed_equals_the_hard_solution_when_the_rows_can_hold() -> None:
+    """Invariant: on feasible problems with active rows the relaxed ν is the exact one to within the
+    penalty's slack ``λ/(2ρ)`` (1e-5 here), and it violates the rows by no more."""
+    for seed in range(20):
+        rng = np.random.default_rng(1400 + seed)
+        problem = build_qp(_random_tasks(rng, 3.0), velocity_bounds(rng.uniform(Q_LOWER, Q_UPPER), CFG), CFG,
+                           [heading_velocity_constraint(float(rng.uniform(-3, 3)), CFG)])
+        hard = VelocityQP(CFG).solve(problem)
+        nu, violation = VelocityQP(CFG).solve_relaxed(problem)
+        np.testing.assert_allclose(nu, hard, atol=1e-5)
+        assert violation < 1e-5
+
+
+def test_relax_rows_layout() -> None:
+    """Invariant: [ν, s] with H' = diag(H, 2ρI), one-sided rows keep their finite side only."""
+    barrier = Constraint(np.eye(1, 12, 1), np.array([0.3]), np.array([np.inf]))
+    problem = build_qp([base_velocity_task(np.zeros(6), 1.0)], FREE, CFG,
+                       [Constraint(np.eye(1, 12), np.array([1.0]), np.array([2.0])), barrier])
+    r = relax_rows(problem, 7.0)
+    assert r.H.shape == (14, 14) and r.C.shape == (3, 14)  # rows: 2 lower sides + 1 upper side
+    np.testing.assert_array_equal(r.H[12:, 12:], 14.0 * np.eye(2))
+    np.testing.assert_array_equal(r.lb[12:], 0.0)
+    np.testing.assert_array_equal(r.C[:, 12:], [[1, 0], [0, 1], [-1, 0]])
+    np.testing.assert_array_equal(r.l[:2], [1.0, 0.3])
+    assert r.u[2] == 2.0
+    with pytest.raises(ConfigError):
+        relax_rows(problem, 0.0)
+    with pytest.raises(ConfigError, match="relax_penalty"):
+        VelocityQPConfig(relax_penalty=float("nan"))

@@ -231,6 +231,7 @@ def test_eval_expert_in_process(capsys):
                           "--locomotion", "ideal", "--max-steps", "4", "--json"]) == 0  # fmt: skip
     result = _last_json(capsys.readouterr().out)
     assert result["policy"] == "expert" and result["seeds"] == [1, 2] and result["failures"] == {"max_steps": 2}
+    assert result["qp_fallback"] == "hold" and result["qp_failures"] == sum(d["qp_failures"] for d in result["trial_details"])
 
 
 def test_eval_trial_details_show_the_experts_two_holding_grasps(capsys):
@@ -383,6 +384,23 @@ def test_eval_rejects_zero_samples(checkpoint, capsys):
     with pytest.raises(SystemExit) as exc:
         eval_cli.main(["--task", "handover_kitchen", "--policy", str(checkpoint), "--samples", "0"])
     assert exc.value.code == 2 and "num_action_samples" in capsys.readouterr().err
+
+
+def test_eval_sample_reduction_choices_are_the_policys():
+    # the CLI lists them literally (its parser must not import torch); they must not drift apart
+    from hclm_lerobot.policies.hclm_diffusion.configuration_hclm_diffusion import SAMPLE_REDUCTIONS
+
+    action = next(a for a in eval_cli.build_parser()._actions if a.dest == "sample_reduction")
+    assert tuple(action.choices) == SAMPLE_REDUCTIONS
+
+
+def test_qp_fallback_choices_are_the_controllers():
+    from hclm_lerobot.scripts import demo as demo_cli
+    from hclm_lerobot.wbc.controller import QP_FALLBACKS
+
+    for cli in (eval_cli, demo_cli):
+        action = next(a for a in cli.build_parser()._actions if a.dest == "qp_fallback")
+        assert tuple(action.choices) == QP_FALLBACKS and action.default == "hold"
 
 
 def test_eval_rejects_a_frame_the_policy_was_not_trained_in(checkpoint, capsys):

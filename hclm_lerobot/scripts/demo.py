@@ -28,6 +28,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--video-every", type=int, default=1, help="write every k-th 20 Hz step to the video")
     p.add_argument("--no-video", action="store_true")
     p.add_argument("--no-rerun", action="store_true")
+    p.add_argument("--qp-fallback", choices=("hold", "relax"), default="hold",  # = wbc.controller.QP_FALLBACKS (tested)
+                   help="a tick whose velocity QP is infeasible: hold, or solve it with slack-relaxed rows")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last stdout line")
     return p
 
@@ -36,8 +38,10 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from hclm_lerobot.tasks.session import Session, SessionConfig
     from hclm_lerobot.viz.video import VideoWriter, compose_frame
+    from hclm_lerobot.wbc.controller import WBCConfig
 
-    session = Session(SessionConfig(task=args.task, orientation=args.orientation, seed=args.seed, locomotion=args.locomotion))
+    session = Session(SessionConfig(task=args.task, orientation=args.orientation, seed=args.seed, locomotion=args.locomotion,
+                                    wbc=WBCConfig(qp_fallback=args.qp_fallback)))
     out_dir = args.output_dir
     out_dir.mkdir(parents=True, exist_ok=True)
     video_path = out_dir / "demo.mp4"
@@ -90,6 +94,9 @@ def main(argv: list[str] | None = None) -> int:
         "wbc_tick_ms_median": round(float(np.median([t.reactive_ms for t in ticks])), 3) if ticks else None,
         "mpc_failures": session.controller.stats["mpc_failures"],
         "qp_failures": session.controller.stats["qp_failures"],
+        "qp_fallback": args.qp_fallback,
+        "qp_relaxed": session.controller.stats["qp_relaxed"],
+        "qp_relax_violation_max": session.controller.stats["qp_relax_violation_max"],
     }
     session.close()
     emit(result, args.json)

@@ -11,7 +11,8 @@ whole-body controller. ``--latency-ms L`` delays every chunk by ceil(L / 50 ms) 
 The policy's frame (BW or W) comes from its config; ``--frame`` must agree with it when given.
 With --json the last stdout line is one JSON object:
 {"task", "orientation", "frame", "policy", "trials", "successes", "success_rate", "failures", "seeds", ...,
- "trial_details": [per trial: seed, success, reason, closes, prop_shift_before_grasp_m, longest_still_s],
+ "qp_fallback", "qp_failures", "qp_relaxed" (velocity-QP solves that failed / were rescued by the relaxed QP),
+ "trial_details": [per trial: seed, success, reason, closes, prop_shift_before_grasp_m, longest_still_s, qp_failures, qp_relaxed],
  "failure_modes": {"missed_grasp", "prop_knocked_before_grasp", "slipped", "stalled"}}  (counts over failed trials)
 
 Example:
@@ -67,7 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--sample-reduction",
-        choices=("mean", "medoid"),
+        choices=("mean", "medoid"),  # = SAMPLE_REDUCTIONS (kept literal: no torch import here; tested)
         default=None,
         help="how the K chunks become one (default: the policy's; mean)",
     )
@@ -75,6 +76,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--camera-size", type=int, default=None, help="wrist image size [px] (default: the policy's; 128)")
     p.add_argument("--device", default=None, help="torch device for the policy (default: the checkpoint's if available, else cpu)")
     p.add_argument("--rerun", type=Path, default=None, help="write a rerun recording (.rrd) of all trials")
+    p.add_argument("--qp-fallback", choices=("hold", "relax"), default="hold",  # = wbc.controller.QP_FALLBACKS (tested)
+                   help="a tick whose velocity QP is infeasible: hold, or solve it with slack-relaxed rows")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last stdout line")
     return p
 
@@ -97,6 +100,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from hclm_lerobot.envs.rollout import AsyncChunkPolicy, ExpertController, latency_steps, run_trial
     from hclm_lerobot.tasks.session import Session, SessionConfig
+    from hclm_lerobot.wbc.controller import WBCConfig
 
     try:
         delay = latency_steps(args.latency_ms)
@@ -141,6 +145,7 @@ def main(argv: list[str] | None = None) -> int:
             camera_height=camera_hw[0],
             camera_width=camera_hw[1],
             render_cameras=controller.needs_images or logger is not None,
+            wbc=WBCConfig(qp_fallback=args.qp_fallback),
         )
     )
     start = time.perf_counter()
@@ -170,6 +175,9 @@ def main(argv: list[str] | None = None) -> int:
         "seeds": [r.seed for r in results],
         "locomotion": args.locomotion,
         "latency_ms": args.latency_ms,
+        "qp_fallback": args.qp_fallback,
+        "qp_failures": sum((r.events or {}).get("qp_failures", 0) for r in results),
+        "qp_relaxed": sum((r.events or {}).get("qp_relaxed", 0) for r in results),
         "n_action_steps": controller.n_action_steps if args.policy != EXPERT else None,
         "chunk_blend_steps": controller.blend_steps if args.policy != EXPERT else None,
         "num_action_samples": controller.config.num_action_samples if args.policy != EXPERT else None,

@@ -24,7 +24,9 @@ Per tick (``tick_dt_s`` = 10 ms), for each robot ``i``:
    heading frame, grippers get their commands.
 
 A QP failure (:class:`SolverError`) is turned into a safe hold for that tick (zero base twist,
-arm targets kept) and counted in :attr:`WholeBodyController.stats`.
+arm targets kept), or with ``qp_fallback="relax"`` into the solution of the QP whose rows (barriers,
+heading speed limits) are softened by penalised slacks; both are counted in
+:attr:`WholeBodyController.stats`.
 """
 
 from __future__ import annotations
@@ -68,6 +70,7 @@ from hclm_lerobot.wbc.qp import (
 N_ROBOTS = 2
 UNCONTROLLED_BASE_AXES = (2, 3, 4)  # v_z, ω_x, ω_y: held by the legs, not commanded
 _QP_BIG = 1e9
+QP_FALLBACKS: tuple[str, ...] = ("hold", "relax")  # WBCConfig.qp_fallback
 # Barrier tube on the legs [m]: the bundled walking policy's base stays within this of the
 # commanded path while detouring (docs/RESULTS.md §5: 1.4 cm measured into a 5 cm margin without it).
 LEGGED_TRACKING_MARGIN_M = 0.03
@@ -118,6 +121,10 @@ class WBCConfig:
     # Half-width of the band (vx, vy [m/s], ωz [rad/s]) around the filtered MPC reference in which
     # the QP may choose the base twist; None lets the QP move the base freely.
     base_freedom: tuple[float, float, float] | None = (0.05, 0.05, 0.1)
+    # What a tick whose velocity QP is not solved (infeasible rows) executes: "hold" (zero base
+    # twist, arm targets kept) or "relax" (the QP with its rows softened by slacks, always feasible:
+    # VelocityQP.solve_relaxed; a hold only if that fails too).
+    qp_fallback: str = "hold"
     qp: VelocityQPConfig = field(default_factory=VelocityQPConfig)
     mpc: MPCConfig = field(default_factory=MPCConfig)
     admittance: AdmittanceConfig = field(default_factory=lambda: AdmittanceConfig(damping_n_s_per_m=100.0, deadband_n=2.0))
@@ -144,6 +151,8 @@ class WBCConfig:
             math.isfinite(self.base_tracking_margin_m) and self.base_tracking_margin_m >= 0
         ):
             raise ConfigError(f"{self.base_tracking_margin_m=} must be finite and >= 0 (or None)")
+        if self.qp_fallback not in QP_FALLBACKS:
+            raise ConfigError(f"{self.qp_fallback=} must be one of {QP_FALLBACKS}")
         for name in ("closed_chain_servo_kp_scale", "closed_chain_servo_kv_scale"):
             if not 0.0 < getattr(self, name) <= 1.0:
                 raise ConfigError(f"{name}={getattr(self, name)!r} must lie in (0, 1]")
@@ -187,7 +196,7 @@ class TickInfo(NamedTuple):
     mpc_success: tuple[bool, bool]
     h_min: float  # smallest barrier value seen by the MPC this tick [m²]
     internal_force_n: float  # ‖f_int‖ (forces only) while the admittance is active, else 0
-    qp_failed: tuple[bool, bool]
+    qp_failed: tuple[bool, bool]  # the tick held (QP not solved, and no relaxed fallback or it failed too)
 
 
 def validate_targets(pos, quat, gripper) -> EETargets:
@@ -272,7 +281,9 @@ class WholeBodyController:
         self.shared_object = None
         self._soft_servos = True  # forces the restore below
         self._set_soft_servos(False)
-        self.stats = {"qp_failures": 0, "mpc_failures": 0, "ticks": 0}
+        # qp_failures: QP solves that failed; qp_relaxed: of those, rescued by the relaxed fallback
+        # (the others held); qp_relax_violation_max: the largest row violation a rescue left.
+        self.stats = {"qp_failures": 0, "qp_relaxed": 0, "qp_relax_violation_max": 0.0, "mpc_failures": 0, "ticks": 0}
         self._last_info: TickInfo | None = None
 
     def set_targets(self, pos, quat, gripper) -> EETargets:
@@ -374,12 +385,15 @@ class WholeBodyController:
                         lb[axis] = ub[axis] = float(np.clip(ref, lb[axis], ub[axis]))
             yaw = float(quat_to_rpy(base[i][1])[2])
             constraints = [heading_velocity_constraint(yaw, cfg.qp), *self._qp_barriers(i, base)]
+            problem = build_qp(tasks, Bounds(lb, ub), cfg.qp, constraints)
             try:
-                nu = self.qp[i].solve(build_qp(tasks, Bounds(lb, ub), cfg.qp, constraints))
+                nu = self.qp[i].solve(problem)
             except SolverError:
-                qp_failed[i] = True
                 self.stats["qp_failures"] += 1
-                nu = np.zeros(12)
+                nu = self._qp_fallback(i, problem)
+                qp_failed[i] = nu is None
+                if nu is None:
+                    nu = np.zeros(12)
             self._nu_cmd[i] = nu
             self._execute(i, nu, jac, base[i], q_arm[i], target.gripper[i], hold=qp_failed[i], closed_chain=closed_chain)
         reactive_ms = (time.perf_counter() - t0) * 1e3
@@ -410,6 +424,18 @@ class WholeBodyController:
         t = np.arange(n + 1)[:, None] * self.config.mpc.dt_s
         partner = partner_p[None, :] + t * partner_v[None, :]
         return mpc.solve(x0, ref, partner, self.obstacles)
+
+    def _qp_fallback(self, i: int, problem) -> np.ndarray | None:
+        """ν of the row-relaxed QP with ``qp_fallback="relax"`` (None: hold this tick)."""
+        if self.config.qp_fallback != "relax":
+            return None
+        try:
+            nu, violation = self.qp[i].solve_relaxed(problem)
+        except SolverError:
+            return None
+        self.stats["qp_relaxed"] += 1
+        self.stats["qp_relax_violation_max"] = max(self.stats["qp_relax_violation_max"], violation)
+        return nu
 
     def _barrier_list(self, i: int, base) -> list[tuple[np.ndarray, float]]:
         """(centre (2,), radius [m]) circles this robot's base must stay out of."""

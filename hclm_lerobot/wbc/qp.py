@@ -37,7 +37,9 @@ box on ``v_x, v_y`` is the rectangle's circumscribed radius ``hypot(v_fwd, v_lat
 with the rows; pass the rows to :func:`build_qp` to get the real limit.
 
 A failed solve (status other than solved, or a non-finite ν) raises :class:`SolverError`; the
-caller (the 100 Hz controller) turns it into a hold (zero base twist, arm hold) for that tick.
+caller (the 100 Hz controller) either holds for that tick (zero base twist, arm hold) or, with
+``WBCConfig.qp_fallback = "relax"``, solves :meth:`VelocityQP.solve_relaxed`: the rows softened by
+slacks of weight ρ (:func:`relax_rows`), which is always feasible.
 """
 
 from __future__ import annotations
@@ -168,7 +170,8 @@ class VelocityQPConfig:
 
     ``damping`` is λ in ``λ‖ν‖²``; ``dt_s`` [s] the tick over which joint-position limits are
     turned into velocity bounds (the WBC period, 10 ms); ``limits`` the velocity/joint limits;
-    ``eps_abs`` and ``max_iter`` proxsuite's absolute tolerance and iteration cap.
+    ``eps_abs`` and ``max_iter`` proxsuite's absolute tolerance and iteration cap;
+    ``relax_penalty`` the slack weight ρ of the relaxed fallback.
     """
 
     damping: float = 1e-4
@@ -176,6 +179,8 @@ class VelocityQPConfig:
     limits: VelocityLimits = field(default_factory=VelocityLimits)
     eps_abs: float = 1e-9
     max_iter: int = 200
+    # ρ of the row slacks in the relaxed fallback (:func:`relax_rows`, :meth:`VelocityQP.solve_relaxed`)
+    relax_penalty: float = 1e6
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.damping) and self.damping > 0):
@@ -188,6 +193,8 @@ class VelocityQPConfig:
             raise ConfigError(f"{self.eps_abs=} must be finite and > 0")
         if self.max_iter < 1:
             raise ConfigError(f"{self.max_iter=} must be >= 1")
+        if not (math.isfinite(self.relax_penalty) and self.relax_penalty > 0):
+            raise ConfigError(f"{self.relax_penalty=} must be finite and > 0")
 
 
 def _finite_vector(name: str, value: np.ndarray, size: int) -> np.ndarray:
@@ -405,27 +412,92 @@ def _polish_with_rows(
 ) -> np.ndarray | None:
     """:func:`polish_active_set` when rows of ``C`` are active too: the full KKT system, LU-solved
     (``on_box`` / ``up_box``: the box's active and upper-bound masks, as the caller derived them)."""
+    n = problem.H.shape[0]
     z_in = z[: problem.C.shape[0]]
     on_in, up_in = np.abs(z_in) > _DUAL_ZERO, z_in > 0.0
-    A = np.concatenate((problem.C[on_in], np.eye(N_V)[on_box]))
+    A = np.concatenate((problem.C[on_in], np.eye(n)[on_box]))
     b = np.concatenate((np.where(up_in, problem.u, problem.l)[on_in], np.where(up_box, problem.ub, problem.lb)[on_box]))
     m = A.shape[0]
-    K = np.zeros((N_V + m, N_V + m))
-    K[:N_V, :N_V] = problem.H
-    K[:N_V, N_V:] = A.T
-    K[N_V:, :N_V] = A
+    K = np.zeros((n + m, n + m))
+    K[:n, :n] = problem.H
+    K[:n, n:] = A.T
+    K[n:, :n] = A
     try:
         sol = np.linalg.solve(K, np.concatenate((-problem.g, b)))
     except np.linalg.LinAlgError:
         return None
-    nu, lam = sol[:N_V], sol[N_V:]
+    nu, lam = sol[:n], sol[n:]
     upper = np.concatenate((up_in[on_in], up_box[on_box]))
     if (np.where(upper, lam, -lam) < -tol).any() or not _primal_ok(problem, nu, x, tol):
         return None
     return nu
 
 
+def relax_rows(problem: QPProblem, penalty: float) -> QPProblem:
+    """The problem with every row softened by its own slack (the box stays hard)::
+
+        minimise_{ν, s}  ½ νᵀHν + gᵀν + ρ ‖s‖²
+        subject to       lb <= ν <= ub,   s >= 0,
+                         C_k ν + s_k >= l_k,   C_k ν − s_k <= u_k     (each row k)
+
+    in the variables ``x = [ν, s]`` (12 + m): ``H' = diag(H, 2ρ I)``, ``g' = [g, 0]``, rows
+    ``[C  I] x >= l`` and ``[C −I] x <= u``. It is feasible whenever the box is (``ν`` anywhere in
+    ``[lb, ub]`` with ``s`` large enough), and as ``ρ → ∞`` its ν tends to the least-squares
+    minimal violation of the rows, the least cost among those. One-sided rows (a bound at
+    ``±_INFINITE_BOUND``) keep only their finite side.
+    """
+    if not (math.isfinite(penalty) and penalty > 0):
+        raise ConfigError(f"{penalty=} must be finite and > 0")
+    m = problem.C.shape[0]
+    n = N_V + m
+    H = np.zeros((n, n))
+    H[:N_V, :N_V] = problem.H
+    H[N_V:, N_V:] = 2.0 * penalty * np.eye(m)
+    g = np.concatenate((problem.g, np.zeros(m)))
+    low_rows = problem.l > -_INFINITE_BOUND
+    up_rows = problem.u < _INFINITE_BOUND
+    eye = np.eye(m)
+    C = np.concatenate((np.hstack((problem.C, eye))[low_rows], np.hstack((problem.C, -eye))[up_rows]))
+    l = np.concatenate((problem.l[low_rows], np.full(int(up_rows.sum()), -_INFINITE_BOUND)))  # noqa: E741
+    u = np.concatenate((np.full(int(low_rows.sum()), _INFINITE_BOUND), problem.u[up_rows]))
+    lb = np.concatenate((problem.lb, np.zeros(m)))
+    ub = np.concatenate((problem.ub, np.full(m, _INFINITE_BOUND)))
+    return QPProblem(H, g, lb, ub, C, l, u)
+
+
+def row_violation(problem: QPProblem, nu: np.ndarray) -> float:
+    """``max(0, max_k(l_k − C_k ν), max_k(C_k ν − u_k))``: how far ν (12,) is outside the rows."""
+    if not problem.C.shape[0]:
+        return 0.0
+    c_nu = problem.C @ nu
+    return float(max(0.0, (problem.l - c_nu).max(), (c_nu - problem.u).max()))
+
+
 _SNAP = 2.0**36  # 1 / the grid the QP solution is snapped to (see VelocityQP.solve)
+
+
+def _new_solver(p: QPProblem, cfg: VelocityQPConfig) -> proxsuite.proxqp.dense.QP:
+    """A proxsuite dense solver initialised on ``p`` (any dimension; box constraints on)."""
+    n_in = p.C.shape[0]
+    qp = proxsuite.proxqp.dense.QP(p.H.shape[0], 0, n_in, True)
+    qp.settings.eps_abs = cfg.eps_abs
+    qp.settings.eps_rel = 0.0
+    qp.settings.max_iter = cfg.max_iter
+    qp.settings.verbose = False
+    # proxsuite 0.8's infeasibility test flags feasible problems (seen on ~3% of random
+    # velocity QPs) and misses real infeasibility; it is switched off: an infeasible problem
+    # runs into max_iter and is reported as not solved.
+    qp.settings.eps_primal_inf = 0.0
+    qp.settings.eps_dual_inf = 0.0
+    # Stop on the duality gap too: primal/dual residuals alone stop ~1e-4 short of the
+    # optimum when bounds are active.
+    qp.settings.check_duality_gap = True
+    qp.settings.eps_duality_gap_abs = cfg.eps_abs
+    qp.settings.eps_duality_gap_rel = 0.0
+    qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+    C, l, u = (p.C, p.l, p.u) if n_in else (None, None, None)  # noqa: E741
+    qp.init(p.H, p.g, None, None, C, l, u, p.lb, p.ub)
+    return qp
 
 
 class VelocityQP:
@@ -448,26 +520,7 @@ class VelocityQP:
         self._n_in = -1
 
     def _init(self, p: QPProblem) -> None:
-        n_in = p.C.shape[0]
-        qp = proxsuite.proxqp.dense.QP(N_V, 0, n_in, True)
-        qp.settings.eps_abs = self.cfg.eps_abs
-        qp.settings.eps_rel = 0.0
-        qp.settings.max_iter = self.cfg.max_iter
-        qp.settings.verbose = False
-        # proxsuite 0.8's infeasibility test flags feasible problems (seen on ~3% of random
-        # velocity QPs) and misses real infeasibility; it is switched off: an infeasible problem
-        # runs into max_iter and is reported as not solved.
-        qp.settings.eps_primal_inf = 0.0
-        qp.settings.eps_dual_inf = 0.0
-        # Stop on the duality gap too: primal/dual residuals alone stop ~1e-4 short of the
-        # optimum when bounds are active.
-        qp.settings.check_duality_gap = True
-        qp.settings.eps_duality_gap_abs = self.cfg.eps_abs
-        qp.settings.eps_duality_gap_rel = 0.0
-        qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-        C, l, u = (p.C, p.l, p.u) if n_in else (None, None, None)
-        qp.init(p.H, p.g, None, None, C, l, u, p.lb, p.ub)
-        self._qp, self._n_in = qp, n_in
+        self._qp, self._n_in = _new_solver(p, self.cfg), p.C.shape[0]
 
     def solve(self, problem: QPProblem) -> np.ndarray:
         """Return ν (12,) minimising ``problem``; raises :class:`SolverError` if it is not solved.
@@ -509,9 +562,31 @@ class VelocityQP:
         # constraints proxsuite found active with LAPACK (deterministic), so the result depends on
         # proxsuite only through which constraints are active; the 2^-36 snap (1.5e-11, below
         # eps_abs) stays for the fallback path.
-        polished = polish_active_set(problem, nu, np.asarray(self._qp.results.z, dtype=float), self.cfg.eps_abs)
+        return self._finish(problem, nu, np.asarray(self._qp.results.z, dtype=float))
+
+    def _finish(self, problem: QPProblem, x: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Polish (if it checks), snap to the 2^-36 grid and clip into ``[lb, ub]``."""
+        polished = polish_active_set(problem, x, z, self.cfg.eps_abs)
         self.polished = polished is not None
         if polished is not None:
-            nu = polished
-        nu = np.round(nu * _SNAP) / _SNAP
-        return np.minimum(np.maximum(nu, problem.lb, out=nu), problem.ub, out=nu)  # clip into [lb, ub]
+            x = polished
+        x = np.round(x * _SNAP) / _SNAP
+        return np.minimum(np.maximum(x, problem.lb, out=x), problem.ub, out=x)  # clip into [lb, ub]
+
+    def solve_relaxed(self, problem: QPProblem) -> tuple[np.ndarray, float]:
+        """``(ν, violation)`` of the row-relaxed problem (:func:`relax_rows`, ρ = ``cfg.relax_penalty``).
+
+        The fallback for a problem :meth:`solve` could not solve (infeasible rows, e.g. two barriers
+        and the speed limits at odds): the box stays hard, the rows are violated by the least
+        (weighted) amount, ``violation`` is :func:`row_violation` of the returned ν. A cold solver
+        of its own is used (the warm-started one is untouched) and its result is polished like
+        :meth:`solve`'s. Raises :class:`SolverError` if even this is not solved.
+        """
+        relaxed = relax_rows(problem, self.cfg.relax_penalty)
+        qp = _new_solver(relaxed, self.cfg)
+        qp.solve()
+        x = np.array(qp.results.x, dtype=float)
+        if qp.results.info.status != proxsuite.proxqp.PROXQP_SOLVED or x.shape != (relaxed.H.shape[0],) or not np.isfinite(x).all():
+            raise SolverError(f"relaxed velocity QP not solved (status {qp.results.info.status})")
+        nu = self._finish(relaxed, x, np.asarray(qp.results.z, dtype=float))[:N_V].copy()
+        return nu, row_violation(problem, nu)
