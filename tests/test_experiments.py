@@ -55,11 +55,15 @@ def test_obstacle_quick(tmp_path):
 
 
 def test_compliance_quick(tmp_path):
-    """Drift while carrying: internal force is measured with and without admittance."""
+    """Drift while carrying: internal force is measured with and without admittance, for both
+    closed-chain presets; the admittance lowers it in each, and the compliant chain carries less
+    than the stiff one (legged, seed 0: about 9 N against 30 N, docs/RESULTS.md §6)."""
     res = _run(["compliance"], tmp_path)
-    runs = {r["admittance"]: r for r in res["runs"]}
-    assert set(runs) == {True, False}
-    assert runs[False]["peak_internal_force_n"] > runs[True]["peak_internal_force_n"]
+    runs = {(r["closed_chain"], r["admittance"]): r["peak_internal_force_n"] for r in res["runs"]}
+    assert set(runs) == {(c, a) for c in ("compliant", "stiff") for a in (True, False)}
+    for chain in ("compliant", "stiff"):
+        assert runs[(chain, False)] > runs[(chain, True)]
+    assert runs[("compliant", True)] < runs[("stiff", True)]
     assert (tmp_path / "compliance_internal_force.png").is_file()
 
 

@@ -403,6 +403,25 @@ def test_qp_fallback_choices_are_the_controllers():
         assert tuple(action.choices) == QP_FALLBACKS and action.default == "hold"
 
 
+def test_closed_chain_choices_are_the_controllers():
+    from hclm_lerobot.scripts import demo as demo_cli
+    from hclm_lerobot.scripts import experiment as experiment_cli
+    from hclm_lerobot.scripts import record as record_cli
+    from hclm_lerobot.wbc.controller import CLOSED_CHAINS
+
+    for cli in (eval_cli, demo_cli, record_cli):
+        action = next(a for a in cli.build_parser()._actions if a.dest == "closed_chain")
+        assert tuple(action.choices) == CLOSED_CHAINS and action.default == "compliant"
+    subs = next(a for a in experiment_cli.build_parser()._actions if a.dest == "experiment").choices
+    for name, sub in subs.items():
+        action = next(a for a in sub._actions if a.dest == "closed_chain")
+        if name == "compliance":  # compares presets: one of them or both
+            assert experiment_cli.compliance_chains(action.default) == CLOSED_CHAINS
+            assert experiment_cli.compliance_chains("stiff") == ("stiff",)
+        else:
+            assert tuple(action.choices) == CLOSED_CHAINS and action.default == "compliant"
+
+
 def test_eval_rejects_a_frame_the_policy_was_not_trained_in(checkpoint, capsys):
     with pytest.raises(SystemExit) as exc:
         eval_cli.main(["--task", "handover_kitchen", "--policy", str(checkpoint), "--frame", "W"])

@@ -35,6 +35,7 @@ class HCLMDualSimConfig(RobotConfig):
     seed: int = 0
     render_cameras: bool = True
     admittance: bool = True
+    closed_chain: str = "compliant"  # WBCConfig.with_closed_chain preset: "compliant" | "stiff"
     # Execution noise on expert-driven episodes [m] (DART; tasks.session): recorded actions stay clean.
     demo_noise_m: float = 0.0
     # Start episode k (seed + k) when lerobot-record announces "Recording episode k" (its only
@@ -55,6 +56,7 @@ class HCLMDualSimConfig(RobotConfig):
     def session_config(self):
         """The :class:`~hclm_lerobot.tasks.session.SessionConfig` this robot runs (validated)."""
         from hclm_lerobot.tasks.session import SessionConfig
+        from hclm_lerobot.wbc.controller import WBCConfig
 
         return SessionConfig(
             task=self.task,
@@ -66,6 +68,7 @@ class HCLMDualSimConfig(RobotConfig):
             render_cameras=self.render_cameras,
             admittance=self.admittance,
             demo_noise_m=self.demo_noise_m,
+            wbc=WBCConfig().with_closed_chain(self.closed_chain),
         )
 
 

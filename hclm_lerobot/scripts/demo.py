@@ -30,6 +30,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-rerun", action="store_true")
     p.add_argument("--qp-fallback", choices=("hold", "relax"), default="hold",  # = wbc.controller.QP_FALLBACKS (tested)
                    help="a tick whose velocity QP is infeasible: hold, or solve it with slack-relaxed rows")
+    p.add_argument("--closed-chain", choices=("compliant", "stiff"), default="compliant",  # = wbc.controller.CLOSED_CHAINS (tested)
+                   help="closed-chain controller: compliant (soft joints + fast admittance, default) or stiff (before session 10)")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last stdout line")
     return p
 
@@ -41,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     from hclm_lerobot.wbc.controller import WBCConfig
 
     session = Session(SessionConfig(task=args.task, orientation=args.orientation, seed=args.seed, locomotion=args.locomotion,
-                                    wbc=WBCConfig(qp_fallback=args.qp_fallback)))
+                                    wbc=WBCConfig(qp_fallback=args.qp_fallback).with_closed_chain(args.closed_chain)))
     out_dir = args.output_dir
     out_dir.mkdir(parents=True, exist_ok=True)
     video_path = out_dir / "demo.mp4"
@@ -95,6 +97,7 @@ def main(argv: list[str] | None = None) -> int:
         "mpc_failures": session.controller.stats["mpc_failures"],
         "qp_failures": session.controller.stats["qp_failures"],
         "qp_fallback": args.qp_fallback,
+        "closed_chain": args.closed_chain,
         "qp_relaxed": session.controller.stats["qp_relaxed"],
         "qp_relax_violation_max": session.controller.stats["qp_relax_violation_max"],
     }

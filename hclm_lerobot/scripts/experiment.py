@@ -31,6 +31,7 @@ import json
 import shutil
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -53,18 +54,25 @@ def _write_json(path: Path, data: dict) -> None:
     path.write_text(json.dumps(data, indent=2, default=float))
 
 
+def _wbc(args):
+    """The WBCConfig of a run: the default with ``--closed-chain``'s preset."""
+    from hclm_lerobot.wbc.controller import WBCConfig
+
+    return WBCConfig().with_closed_chain(args.closed_chain)
+
+
 # ------------------------------------------------------------------------------------------ push
 PUSH_FORCES_N = (25.0, 50.0, 75.0, 100.0, 125.0, 150.0)
 PUSH_DURATIONS_S = (0.1, 0.2, 0.4)
 
 
 def push_trial(force_n: float, duration_s: float, seed: int, settle_s: float = 1.0, after_s: float = 2.5,
-               locomotion: str = "legged") -> dict:
+               locomotion: str = "legged", wbc=None) -> dict:
     """One push on robot A (body-lateral) while both robots hold their EE poses; deviations [m]."""
     from hclm_lerobot.tasks.perturbations import LateralPush
     from hclm_lerobot.tasks.session import Session, SessionConfig
 
-    session = Session(SessionConfig(task="carrying", locomotion=locomotion, render_cameras=False))
+    session = Session(SessionConfig(task="carrying", locomotion=locomotion, render_cameras=False, wbc=wbc))
     obs = session.reset(seed, perturbations=[LateralPush(0, force_n, duration_s, settle_s)] if force_n > 0 else [])
     pos, quat = obs.ee_pos.copy(), obs.ee_quat.copy()
     t, ee, base, fallen = [], [], [], False
@@ -125,7 +133,7 @@ def run_task_push(args, forces, durations) -> dict:
     from hclm_lerobot.tasks.session import Session, SessionConfig
 
     seeds = [args.seed + k for k in range(args.task_trials)]
-    session = Session(SessionConfig(task=args.task, locomotion=args.locomotion, render_cameras=False))
+    session = Session(SessionConfig(task=args.task, locomotion=args.locomotion, render_cameras=False, wbc=_wbc(args)))
     cells, nominal = [], {}
     try:
         bar = progress(total=len(seeds) * (1 + len(forces) * len(durations)), desc=f"push on {args.task}")
@@ -202,8 +210,8 @@ def run_push(args) -> dict:
     results = []
     for f in progress(forces, desc="push"):
         for d in durations:
-            results.append(push_trial(f, d, args.seed, locomotion=args.locomotion))
-    baseline = push_trial(0.0, 0.2, args.seed, locomotion=args.locomotion)
+            results.append(push_trial(f, d, args.seed, locomotion=args.locomotion, wbc=_wbc(args)))
+    baseline = push_trial(0.0, 0.2, args.seed, locomotion=args.locomotion, wbc=_wbc(args))
     plt = _plt()
     out = args.output_dir
     out.mkdir(parents=True, exist_ok=True)
@@ -262,7 +270,7 @@ def run_push(args) -> dict:
 # -------------------------------------------------------------------------------------- obstacle
 OBSTACLE_BEHIND_M = 0.45  # post centre behind robot A's start line [m]
 OBSTACLE_RADIUS_M = 0.15
-def obstacle_trial(seed: int, locomotion: str, t_appear_s: float) -> dict:
+def obstacle_trial(seed: int, locomotion: str, t_appear_s: float, wbc=None) -> dict:
     """One carrying episode by the expert with a post appearing next to robot A's path at ``t_appear_s``.
 
     Returns the figures of the episode (``success``, ``min_barrier_value_m2``: the smallest
@@ -273,7 +281,7 @@ def obstacle_trial(seed: int, locomotion: str, t_appear_s: float) -> dict:
     from hclm_lerobot.tasks.perturbations import SuddenObstacle
     from hclm_lerobot.tasks.session import Session, SessionConfig
 
-    session = Session(SessionConfig(task="carrying", locomotion=locomotion, render_cameras=False))
+    session = Session(SessionConfig(task="carrying", locomotion=locomotion, render_cameras=False, wbc=wbc))
     session.reset(seed)
     layout = session.layout
     # Robot A walks sideways (+y of the layout) while carrying: a post appears half way along its
@@ -314,7 +322,7 @@ def obstacle_trial(seed: int, locomotion: str, t_appear_s: float) -> dict:
 def run_obstacle(args) -> dict:
     t_appear = 9.0 if not args.quick else 8.0
     trials = 1 if args.quick else args.trials
-    runs = [obstacle_trial(args.seed + k, args.locomotion, t_appear) for k in range(trials)]
+    runs = [obstacle_trial(args.seed + k, args.locomotion, t_appear, wbc=_wbc(args)) for k in range(trials)]
     first = runs[0]
     base_xy, centre, rho = first["base_xy"], first["centre"], first["rho"]
     plt = _plt()
@@ -387,15 +395,35 @@ def compliance_trial(task: str, admittance: bool, seed: int, rate_m_s: float, lo
     return out
 
 
+def compliance_chains(text: str) -> tuple[str, ...]:
+    """``--closed-chain`` of ``compliance``: a preset of :data:`CLOSED_CHAINS` or ``both``."""
+    from hclm_lerobot.wbc.controller import CLOSED_CHAINS
+
+    if text == "both":
+        return CLOSED_CHAINS
+    if text not in CLOSED_CHAINS:
+        raise ConfigError(f"--closed-chain {text!r}: give one of {CLOSED_CHAINS} or both.")
+    return (text,)
+
+
 def run_compliance(args) -> dict:
+    """Peak ‖f_int‖ with and without admittance, per task and closed-chain preset."""
     from hclm_lerobot.wbc.controller import WBCConfig
 
     tasks = ("carrying", "handover_kitchen") if not args.quick else ("carrying",)
-    wbc = WBCConfig(closed_chain_servo_kp_scale=args.servo_kp_scale, closed_chain_servo_kv_scale=args.servo_kv_scale)
+    chains = compliance_chains(args.closed_chain)
     runs = []
     for task in progress(tasks, desc="compliance"):
-        for adm in (True, False):
-            runs.append(compliance_trial(task, adm, args.seed, args.drift_rate, args.locomotion, wbc=wbc))
+        for chain in chains:
+            wbc = WBCConfig().with_closed_chain(chain)
+            if args.servo_kp_scale is not None or args.servo_kv_scale is not None:
+                wbc = replace(wbc, closed_chain_servo_kp_scale=args.servo_kp_scale or wbc.closed_chain_servo_kp_scale,
+                              closed_chain_servo_kv_scale=args.servo_kv_scale or wbc.closed_chain_servo_kv_scale)
+            for adm in (True, False):
+                r = compliance_trial(task, adm, args.seed, args.drift_rate, args.locomotion, wbc=wbc)
+                runs.append({**r, "closed_chain": chain, "closed_chain_servo_kp_scale": wbc.closed_chain_servo_kp_scale,
+                             "closed_chain_servo_kv_scale": wbc.closed_chain_servo_kv_scale,
+                             "admittance_damping_n_s_per_m": wbc.admittance.damping_n_s_per_m})
     plt = _plt()
     out = args.output_dir
     out.mkdir(parents=True, exist_ok=True)
@@ -403,20 +431,22 @@ def run_compliance(args) -> dict:
     for ax, task in zip(axes[0], tasks):
         for r in runs:
             if r["task"] == task:
-                ax.plot(r["t"], r["f_int_n"], label=("with" if r["admittance"] else "without") + " admittance")
+                label = f"{r['closed_chain']}, " + ("with" if r["admittance"] else "without") + " admittance"
+                ax.plot(r["t"], r["f_int_n"], label=label, lw=0.9, ls="-" if r["closed_chain"] == "compliant" else "--")
         ax.axhline(15, color="g", ls=":", lw=0.8)
         ax.axhline(50, color="r", ls=":", lw=0.8)
         ax.set_title(f"{task}: drift {args.drift_rate * 100:.0f} cm/s")
         ax.set_xlabel("time [s]")
         ax.set_ylabel("‖f_int‖ [N]")
-        ax.legend(fontsize=8)
+        ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out / "compliance_internal_force.png", dpi=110)
     plt.close(fig)
+    keys = ("task", "closed_chain", "admittance", "success", "failure", "peak_internal_force_n", "closed_chain_servo_kp_scale",
+            "closed_chain_servo_kv_scale", "admittance_damping_n_s_per_m")
     summary = {
         "experiment": "compliance", "locomotion": args.locomotion, "seed": args.seed, "drift_rate_m_s": args.drift_rate,
-        "closed_chain_servo_kp_scale": args.servo_kp_scale, "closed_chain_servo_kv_scale": args.servo_kv_scale,
-        "runs": [{k: r[k] for k in ("task", "admittance", "success", "failure", "peak_internal_force_n")} for r in runs],
+        "runs": [{k: r[k] for k in keys} for r in runs],
         "figures": [str(out / "compliance_internal_force.png")],
     }
     _write_json(out / "compliance.json", summary)
@@ -541,6 +571,7 @@ def _table1_frame(args, task: str, frame: str, root: Path) -> list[dict]:
         res = _run_module("hclm_lerobot.scripts.eval", [
             "--task", task, "--orientation", orientation, "--frame", frame, "--policy", str(ckpt),
             "--trials", str(args.trials), "--seed", str(args.seed + 1000), "--locomotion", args.locomotion, "--json",
+            "--closed-chain", args.closed_chain,
             *(["--samples", str(args.samples)] if args.samples is not None else []),
         ], threads=args.threads)
         cells.append({"task": task, "frame": frame, "orientation": orientation, "successes": res["successes"],
@@ -572,6 +603,7 @@ def run_table1(args) -> dict:
             rec = _run_module("hclm_lerobot.scripts.record", [
                 "--task", task, "--episodes", str(args.demos), "--root", str(root), "--repo-id", f"local/hclm_{task}",
                 "--orientation", "nominal", "--seed", str(args.seed), "--locomotion", args.locomotion,
+                "--closed-chain", args.closed_chain,
                 "--no-images", "--no-video", "--demo-noise-m", str(args.demo_noise_m), "--json",
             ], threads=args.threads)
             demos[task] = rec.get("episodes_recorded")
@@ -635,6 +667,7 @@ def run_latency(args) -> dict:
         res = _run_module("hclm_lerobot.scripts.eval", [
             "--task", args.task, "--orientation", args.orientation, "--policy", str(args.policy),
             "--trials", str(args.trials), "--seed", str(args.seed), "--locomotion", args.locomotion,
+            "--closed-chain", args.closed_chain,
             "--latency-ms", str(latency_ms), "--json",
         ], threads=args.threads)
         return {"latency_ms": latency_ms, "latency_steps": res["latency_steps"], "successes": res["successes"],
@@ -731,10 +764,15 @@ def build_parser() -> argparse.ArgumentParser:
             s.add_argument("--trials", type=int, default=1, help="seeded episodes (seed, seed + 1, ...); --quick: 1")
         if name == "compliance":
             s.add_argument("--drift-rate", type=float, default=0.03, help="reference drift speed per arm [m/s]")
-            s.add_argument("--servo-kp-scale", type=float, default=1.0,
-                           help="arm servo stiffness scale while the chain is closed (WBCConfig.closed_chain_servo_kp_scale)")
-            s.add_argument("--servo-kv-scale", type=float, default=1.0,
-                           help="arm servo damping scale while the chain is closed (WBCConfig.closed_chain_servo_kv_scale)")
+            s.add_argument("--closed-chain", default="both",
+                           help="closed-chain preset(s) to compare: compliant, stiff or both (WBCConfig.with_closed_chain)")
+            s.add_argument("--servo-kp-scale", type=float, default=None,
+                           help="override the preset's arm servo stiffness scale while the chain is closed")
+            s.add_argument("--servo-kv-scale", type=float, default=None,
+                           help="override the preset's arm servo damping scale while the chain is closed")
+        else:
+            s.add_argument("--closed-chain", choices=("compliant", "stiff"), default="compliant",  # = CLOSED_CHAINS (tested)
+                           help="closed-chain controller: compliant (default) or stiff (before session 10)")
         if name == "table1":
             s.add_argument("--tasks", default="carrying", help="comma-separated scenarios")
             s.add_argument("--demos", type=int, default=50)

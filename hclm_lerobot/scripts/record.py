@@ -41,6 +41,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--demo-noise-m", type=float, default=0.0,
                    help="DART: execution noise on the expert's approaches [m, per-axis std]; actions stay the expert's")
     p.add_argument("--push-to-hub", action="store_true", help="upload the dataset with LeRobotDataset.push_to_hub()")
+    p.add_argument("--closed-chain", choices=("compliant", "stiff"), default="compliant",  # = wbc.controller.CLOSED_CHAINS (tested)
+                   help="closed-chain controller: compliant (soft joints + fast admittance, default) or stiff (before session 10)")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last stdout line")
     return p
 
@@ -66,6 +68,7 @@ def main(argv: list[str] | None = None) -> int:
             max_steps=args.max_steps,
             push_to_hub=args.push_to_hub,
             demo_noise_m=args.demo_noise_m,
+            closed_chain=args.closed_chain,
         )
     except HclmError as exc:
         parser.error(str(exc))

@@ -71,6 +71,15 @@ N_ROBOTS = 2
 UNCONTROLLED_BASE_AXES = (2, 3, 4)  # v_z, ω_x, ω_y: held by the legs, not commanded
 _QP_BIG = 1e9
 QP_FALLBACKS: tuple[str, ...] = ("hold", "relax")  # WBCConfig.qp_fallback
+# Closed-chain settings (arm servo scales while both grippers hold the shared object, and the
+# cooperative admittance): "compliant" is the default since session 10; "stiff" is the controller
+# that every earlier figure was measured with (docs/RESULTS.md §6). See closed_chain_preset().
+CLOSED_CHAINS: tuple[str, ...] = ("compliant", "stiff")
+_CLOSED_CHAIN_PRESETS: dict[str, tuple[float, float, float, float]] = {
+    # (k_p scale, k_v scale, admittance damping [N·s/m], admittance deadband [N])
+    "compliant": (0.03, 0.03, 30.0, 1.0),
+    "stiff": (1.0, 1.0, 100.0, 2.0),
+}
 # Barrier tube on the legs [m]: the bundled walking policy's base stays within this of the
 # commanded path while detouring (docs/RESULTS.md §5: 1.4 cm measured into a 5 cm margin without it).
 LEGGED_TRACKING_MARGIN_M = 0.03
@@ -106,11 +115,14 @@ class WBCConfig:
     # that the partner feels as force (measured: ‖f_int‖ oscillating at 20–90 N in carrying).
     servo_lead_in_closed_chain: bool = False
     # Joint impedance while both grippers hold the shared object: the arm servos' k_p and k_v are
-    # scaled by these (1: the nominal stiff servos). A softer chain turns the two trunks' gait sway
-    # that the base-motion compensation misses into less internal force (f ≈ K_chain Δx); the EE
-    # task's feedback still integrates the static error away (q_cmd is an integrator).
-    closed_chain_servo_kp_scale: float = 1.0
-    closed_chain_servo_kv_scale: float = 1.0
+    # scaled by these (1: the nominal stiff servos). The two trunks vibrate at the trot's footfall
+    # rate (~4.7 Hz, 1–2 mm) and the stiff chain turns that into internal force through the
+    # servos' dynamic stiffness |k_p + i ω k_v| (k_v ω > k_p there: the damping scale matters as
+    # much as the stiffness). Both scaled together keep the chain's damping ratio; the EE task's
+    # feedback still integrates the static error away (q_cmd is an integrator, so the rod's weight
+    # is held). docs/RESULTS.md §6: legged carrying 30–44 N -> 7–9 N peak with the admittance below.
+    closed_chain_servo_kp_scale: float = 0.03
+    closed_chain_servo_kv_scale: float = 0.03
     # With False the EE task acts on the arm only and the base follows the MPC reference alone.
     ee_task_moves_base: bool = True
     qp_dcbf_gamma_per_tick: float = 0.05
@@ -127,7 +139,9 @@ class WBCConfig:
     qp_fallback: str = "hold"
     qp: VelocityQPConfig = field(default_factory=VelocityQPConfig)
     mpc: MPCConfig = field(default_factory=MPCConfig)
-    admittance: AdmittanceConfig = field(default_factory=lambda: AdmittanceConfig(damping_n_s_per_m=100.0, deadband_n=2.0))
+    # Yield 1/D = 1/30 m/(N·s) beyond a 1 N deadband: with the soft chain the faster yield no longer
+    # rings (with the stiff chain it did: D = 30 peaked at 35 N, D = 100 at 30 N; "stiff" preset).
+    admittance: AdmittanceConfig = field(default_factory=lambda: AdmittanceConfig(damping_n_s_per_m=30.0, deadband_n=1.0))
     admittance_return_s: float = 5.0  # time constant of the yield offsets' return [s]
     locomotion: LocomotionConfig = field(default_factory=LocomotionConfig)
     # Tube of the obstacle barriers [m]: the MPC and the QP plan the *commanded* base motion, which
@@ -159,6 +173,16 @@ class WBCConfig:
         for name in ("ee_pos_gain_1_s", "ee_rot_gain_1_s", "ee_weight", "base_weight", "arm_leash_rad"):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"{name}={getattr(self, name)!r} must be > 0")
+
+    def with_closed_chain(self, name: str) -> "WBCConfig":
+        """This config with the closed-chain preset ``name`` (:data:`CLOSED_CHAINS`): the arm servo
+        scales while the chain is closed and the admittance's damping and deadband; the rest of the
+        admittance config is kept. ``"stiff"`` is the controller of every figure before session 10."""
+        if name not in _CLOSED_CHAIN_PRESETS:
+            raise ConfigError(f"closed chain {name!r} must be one of {CLOSED_CHAINS}")
+        kp, kv, damping, deadband = _CLOSED_CHAIN_PRESETS[name]
+        adm = replace(self.admittance, damping_n_s_per_m=damping, deadband_n=deadband)
+        return replace(self, closed_chain_servo_kp_scale=kp, closed_chain_servo_kv_scale=kv, admittance=adm)
 
     @property
     def ticks_per_waypoint(self) -> int:
