@@ -65,7 +65,7 @@ def test_closed_chain_presets():
     assert CLOSED_CHAINS == ("compliant", "stiff")
     default, stiff = WBCConfig(), WBCConfig().with_closed_chain("stiff")
     assert WBCConfig().with_closed_chain("compliant") == default
-    assert (default.closed_chain_servo_kp_scale, default.closed_chain_servo_kv_scale) == (0.03, 0.03)
+    assert (default.closed_chain_servo_kp_scale, default.closed_chain_servo_kv_scale) == (0.2, 0.2)
     assert (default.admittance.damping_n_s_per_m, default.admittance.deadband_n) == (30.0, 1.0)
     assert (stiff.closed_chain_servo_kp_scale, stiff.closed_chain_servo_kv_scale) == (1.0, 1.0)
     assert (stiff.admittance.damping_n_s_per_m, stiff.admittance.deadband_n) == (100.0, 2.0)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -99,9 +101,16 @@ def _carry_internal_force_p95(wbc: WBCConfig) -> float:
 
 
 def test_no_servo_lead_inside_the_closed_chain():
-    """Leading the servos while both arms hold the rigid rod feeds force back as position steps:
-    the internal force rings. Off in the chain (the default), it stays a few newtons."""
-    quiet = _carry_internal_force_p95(WBCConfig())
-    ringing = _carry_internal_force_p95(WBCConfig(servo_lead_in_closed_chain=True))
+    """Leading the stiff servos while both arms hold the rigid rod feeds force back as position
+    steps: the internal force rings. Off in the chain (the default), it stays a few newtons. (With
+    the compliant chain, the default since session 10, the soft joints absorb the steps too.)"""
+    stiff = WBCConfig().with_closed_chain("stiff")
+    quiet = _carry_internal_force_p95(stiff)
+    ringing = _carry_internal_force_p95(replace(stiff, servo_lead_in_closed_chain=True))
     assert quiet < 10.0
     assert ringing > 2.0 * quiet
+
+
+def test_the_compliant_chain_carries_less_internal_force_than_the_stiff_one():
+    """Ideal bases, no perturbation: the compliant default's p95 is below the stiff chain's."""
+    assert _carry_internal_force_p95(WBCConfig()) < _carry_internal_force_p95(WBCConfig().with_closed_chain("stiff"))

@@ -77,7 +77,7 @@ QP_FALLBACKS: tuple[str, ...] = ("hold", "relax")  # WBCConfig.qp_fallback
 CLOSED_CHAINS: tuple[str, ...] = ("compliant", "stiff")
 _CLOSED_CHAIN_PRESETS: dict[str, tuple[float, float, float, float]] = {
     # (k_p scale, k_v scale, admittance damping [N·s/m], admittance deadband [N])
-    "compliant": (0.03, 0.03, 30.0, 1.0),
+    "compliant": (0.2, 0.2, 30.0, 1.0),
     "stiff": (1.0, 1.0, 100.0, 2.0),
 }
 # Barrier tube on the legs [m]: the bundled walking policy's base stays within this of the
@@ -120,9 +120,10 @@ class WBCConfig:
     # servos' dynamic stiffness |k_p + i ω k_v| (k_v ω > k_p there: the damping scale matters as
     # much as the stiffness). Both scaled together keep the chain's damping ratio; the EE task's
     # feedback still integrates the static error away (q_cmd is an integrator, so the rod's weight
-    # is held). docs/RESULTS.md §6: legged carrying 30–44 N -> 7–9 N peak with the admittance below.
-    closed_chain_servo_kp_scale: float = 0.03
-    closed_chain_servo_kv_scale: float = 0.03
+    # is held). docs/RESULTS.md §6: legged carrying 30–44 N -> 9–12 N peak with the admittance
+    # below, EE tracking as with the stiff chain (× 0.03 gives 7–9 N but 1.5 cm median tracking error).
+    closed_chain_servo_kp_scale: float = 0.2
+    closed_chain_servo_kv_scale: float = 0.2
     # With False the EE task acts on the arm only and the base follows the MPC reference alone.
     ee_task_moves_base: bool = True
     qp_dcbf_gamma_per_tick: float = 0.05
