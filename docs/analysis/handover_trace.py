@@ -6,7 +6,7 @@ Prints, every ``every_s`` seconds (default 2), the gripper commands, both EE pos
 each EE's distance to its commanded target, robot A's distance to the handover point M and robot
 B's to the bottle. Session 10 (wide handover_kitchen policy, seed 1010, nominal, stiff chain:
 a timeout): A lifts the bottle at 10–14 s and then hovers near the pick for ~14 s before carrying
-it to M; it arrives 4–8 cm short of M (x) and then drifts along +x as the demonstrations do
+it to M; it arrives 8 cm short of M (x) and then creeps along +x as the demonstrations do
 *while B approaches*, but B stays at its standby pose until the time limit — the two robots' parts
 of the joint policy disagree about the phase.
 """
