@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import replace
 
 import numpy as np
@@ -80,6 +81,7 @@ def test_a_100n_push_moves_the_base_several_cm_and_the_ee_under_2cm(inner_loop):
     assert ee_dev < 0.02
 
 
+@functools.lru_cache(maxsize=None)
 def _carry_internal_force_p95(wbc: WBCConfig) -> float:
     """p95 of ‖f_int‖ [N] while both grippers hold the rod (ideal bases, expert, no perturbation)."""
     from hclm_lerobot.tasks.session import Session, SessionConfig

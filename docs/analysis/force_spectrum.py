@@ -16,7 +16,6 @@ import sys
 import numpy as np
 
 import hclm_lerobot.scripts.experiment as ex
-from hclm_lerobot.tasks.perturbations import ReferenceDrift
 from hclm_lerobot.tasks.session import Session, SessionConfig
 from hclm_lerobot.wbc.admittance import grasp_matrix, internal_wrench
 from hclm_lerobot.wbc.controller import WBCConfig
@@ -35,7 +34,6 @@ def band_rms(t: np.ndarray, x: np.ndarray, dt: float) -> list[float]:
 def main() -> None:
     chain = sys.argv[1] if len(sys.argv) > 1 else "stiff"
     rate = float(sys.argv[2]) if len(sys.argv) > 2 else 0.03
-    segment, duration = ex.COMPLIANCE_CASES["carrying"]
     s = Session(SessionConfig(task="carrying", locomotion="legged", render_cameras=False,
                               wbc=WBCConfig().with_closed_chain(chain)))
     s.reset(0)
@@ -55,15 +53,7 @@ def main() -> None:
         return info
 
     c.tick = logged_tick
-    started = False
-    while not s.outcome.done:
-        if rate > 0 and not started and s.expert.segment.name == segment:
-            drift = ReferenceDrift(rate_m_s=rate, start_s=s.time_s, duration_s=duration)
-            drift.attach(s)
-            s.perturbations.append(drift)
-            started = True
-        a = s.expert_action()
-        s.step(a.pos, a.quat, a.gripper)
+    ex.run_drifted_expert(s, "carrying", rate)
     r = np.array(rows)
     m = (r[:, 0] > 10) & (r[:, 0] < 19)
     dt = s.wbc_config.tick_dt_s

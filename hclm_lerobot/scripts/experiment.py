@@ -366,16 +366,13 @@ COMPLIANCE_CASES = {
 }
 
 
-def compliance_trial(task: str, admittance: bool, seed: int, rate_m_s: float, locomotion: str, wbc=None) -> dict:
-    """One expert episode of ``task`` with reference drift in its shared-object segment; ``wbc``: a
-    :class:`~hclm_lerobot.wbc.controller.WBCConfig` (None: the default)."""
+def run_drifted_expert(session, task: str, rate_m_s: float, on_step=None) -> None:
+    """Run ``session`` (already reset) by its expert to the episode's end, attaching a
+    :class:`~hclm_lerobot.tasks.perturbations.ReferenceDrift` of ``rate_m_s`` when the expert enters
+    ``task``'s shared-object segment (``COMPLIANCE_CASES``); ``on_step()`` after every step."""
     from hclm_lerobot.tasks.perturbations import ReferenceDrift
-    from hclm_lerobot.tasks.session import Session, SessionConfig
 
     segment, duration = COMPLIANCE_CASES[task]
-    session = Session(SessionConfig(task=task, locomotion=locomotion, render_cameras=False, admittance=admittance, wbc=wbc))
-    session.reset(seed)
-    t, f = [], []
     drift_started = False
     while not session.outcome.done:
         if not drift_started and session.expert.segment.name == segment:
@@ -385,8 +382,24 @@ def compliance_trial(task: str, admittance: bool, seed: int, rate_m_s: float, lo
             drift_started = True
         act = session.expert_action()
         session.step(act.pos, act.quat, act.gripper)
+        if on_step is not None:
+            on_step()
+
+
+def compliance_trial(task: str, admittance: bool, seed: int, rate_m_s: float, locomotion: str, wbc=None) -> dict:
+    """One expert episode of ``task`` with reference drift in its shared-object segment; ``wbc``: a
+    :class:`~hclm_lerobot.wbc.controller.WBCConfig` (None: the default)."""
+    from hclm_lerobot.tasks.session import Session, SessionConfig
+
+    session = Session(SessionConfig(task=task, locomotion=locomotion, render_cameras=False, admittance=admittance, wbc=wbc))
+    session.reset(seed)
+    t, f = [], []
+
+    def record() -> None:
         t.append(session.time_s)
         f.append(session.controller.internal_force_now())
+
+    run_drifted_expert(session, task, rate_m_s, on_step=record)
     out = {
         "task": task, "admittance": admittance, "success": bool(session.outcome.success),
         "failure": session.outcome.reason, "peak_internal_force_n": float(max(f)), "t": t, "f_int_n": f,
@@ -416,9 +429,10 @@ def run_compliance(args) -> dict:
     for task in progress(tasks, desc="compliance"):
         for chain in chains:
             wbc = WBCConfig().with_closed_chain(chain)
-            if args.servo_kp_scale is not None or args.servo_kv_scale is not None:
-                wbc = replace(wbc, closed_chain_servo_kp_scale=args.servo_kp_scale or wbc.closed_chain_servo_kp_scale,
-                              closed_chain_servo_kv_scale=args.servo_kv_scale or wbc.closed_chain_servo_kv_scale)
+            if args.servo_kp_scale is not None:
+                wbc = replace(wbc, closed_chain_servo_kp_scale=args.servo_kp_scale)
+            if args.servo_kv_scale is not None:
+                wbc = replace(wbc, closed_chain_servo_kv_scale=args.servo_kv_scale)
             for adm in (True, False):
                 r = compliance_trial(task, adm, args.seed, args.drift_rate, args.locomotion, wbc=wbc)
                 runs.append({**r, "closed_chain": chain, "closed_chain_servo_kp_scale": wbc.closed_chain_servo_kp_scale,

@@ -73,7 +73,8 @@ _QP_BIG = 1e9
 QP_FALLBACKS: tuple[str, ...] = ("hold", "relax")  # WBCConfig.qp_fallback
 # Closed-chain settings (arm servo scales while both grippers hold the shared object, and the
 # cooperative admittance): "compliant" is the default since session 10; "stiff" is the controller
-# that every earlier figure was measured with (docs/RESULTS.md §6). See closed_chain_preset().
+# that every earlier figure was measured with (docs/RESULTS.md §6). See WBCConfig.with_closed_chain;
+# the WBCConfig defaults are the "compliant" preset's values.
 CLOSED_CHAINS: tuple[str, ...] = ("compliant", "stiff")
 _CLOSED_CHAIN_PRESETS: dict[str, tuple[float, float, float, float]] = {
     # (k_p scale, k_v scale, admittance damping [N·s/m], admittance deadband [N])
@@ -122,8 +123,8 @@ class WBCConfig:
     # feedback still integrates the static error away (q_cmd is an integrator, so the rod's weight
     # is held). docs/RESULTS.md §6: legged carrying 30–44 N -> 9–12 N peak with the admittance
     # below, EE tracking as with the stiff chain (× 0.03 gives 7–9 N but 1.5 cm median tracking error).
-    closed_chain_servo_kp_scale: float = 0.2
-    closed_chain_servo_kv_scale: float = 0.2
+    closed_chain_servo_kp_scale: float = _CLOSED_CHAIN_PRESETS["compliant"][0]
+    closed_chain_servo_kv_scale: float = _CLOSED_CHAIN_PRESETS["compliant"][1]
     # With False the EE task acts on the arm only and the base follows the MPC reference alone.
     ee_task_moves_base: bool = True
     qp_dcbf_gamma_per_tick: float = 0.05
@@ -142,7 +143,8 @@ class WBCConfig:
     mpc: MPCConfig = field(default_factory=MPCConfig)
     # Yield 1/D = 1/30 m/(N·s) beyond a 1 N deadband: with the soft chain the faster yield no longer
     # rings (with the stiff chain it did: D = 30 peaked at 35 N, D = 100 at 30 N; "stiff" preset).
-    admittance: AdmittanceConfig = field(default_factory=lambda: AdmittanceConfig(damping_n_s_per_m=30.0, deadband_n=1.0))
+    admittance: AdmittanceConfig = field(default_factory=lambda: AdmittanceConfig(
+        damping_n_s_per_m=_CLOSED_CHAIN_PRESETS["compliant"][2], deadband_n=_CLOSED_CHAIN_PRESETS["compliant"][3]))
     admittance_return_s: float = 5.0  # time constant of the yield offsets' return [s]
     locomotion: LocomotionConfig = field(default_factory=LocomotionConfig)
     # Tube of the obstacle barriers [m]: the MPC and the QP plan the *commanded* base motion, which
