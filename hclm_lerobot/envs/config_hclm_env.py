@@ -23,6 +23,7 @@ class HCLMEnvConfig(EnvConfig):
     ``frame`` must be the evaluated policy's frame (its ``config.json`` "frame"): the env reports
     observations and reads actions in it. ``use_images=false`` skips rendering the wrist cameras
     (for state-only policies). ``episode_length`` [steps] defaults to the task's time limit.
+    ``closed_chain`` is the whole-body controller's closed-chain preset (``compliant`` or ``stiff``).
     """
 
     task: str | None = "handover_kitchen"
@@ -35,6 +36,7 @@ class HCLMEnvConfig(EnvConfig):
     use_images: bool = True
     episode_length: int | None = None
     admittance: bool = True
+    closed_chain: str = "compliant"  # WBCConfig.with_closed_chain preset: "compliant" | "stiff"
 
     def __post_init__(self) -> None:
         from hclm_lerobot.robots.config_hclm_dual_sim import policy_rate_hz
@@ -56,6 +58,9 @@ class HCLMEnvConfig(EnvConfig):
             camera_height=self.camera_height,
             camera_width=self.camera_width,
         )  # validates the names and the camera size
+        from hclm_lerobot.wbc.controller import WBCConfig
+
+        WBCConfig().with_closed_chain(self.closed_chain)  # validates the preset name
         env_dim = make_scenario(self.task).env_state_dim
         if not self.features:
             self.features = {
@@ -88,6 +93,7 @@ class HCLMEnvConfig(EnvConfig):
             "use_images": self.use_images,
             "episode_length": self.episode_length,
             "admittance": self.admittance,
+            "closed_chain": self.closed_chain,
         }
 
     def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, gym.vector.VectorEnv]]:

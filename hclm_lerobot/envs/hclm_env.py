@@ -11,7 +11,9 @@ Action: ``Box(16)``, the same layout (absolute EE targets + gripper commands), o
 period per ``step``. Reward 1 on success, else 0. ``info["is_success"]`` every step; on the last
 step of an episode also ``info["final_info"] = {"is_success", "failure_reason"}``. The episode
 terminates when the task succeeds or fails (fall, drop, collision, timeout, sim error) and is
-truncated after ``episode_length`` steps.
+truncated after ``episode_length`` steps. ``closed_chain`` picks the whole-body controller's
+closed-chain preset (:data:`hclm_lerobot.wbc.controller.CLOSED_CHAINS`: ``"compliant"``, the default,
+or ``"stiff"``, the controller of the figures before session 10), as ``hclm-eval --closed-chain`` does.
 """
 
 from __future__ import annotations
@@ -58,9 +60,11 @@ class HCLMEnv(gym.Env):
         use_images: bool = True,
         episode_length: int | None = None,
         admittance: bool = True,
+        closed_chain: str = "compliant",
         render_mode: str | None = "rgb_array",
     ) -> None:
         from hclm_lerobot.tasks.session import Session, SessionConfig
+        from hclm_lerobot.wbc.controller import WBCConfig
 
         self.session = Session(
             SessionConfig(
@@ -71,6 +75,7 @@ class HCLMEnv(gym.Env):
                 camera_width=camera_width,
                 render_cameras=use_images,
                 admittance=admittance,
+                wbc=WBCConfig().with_closed_chain(closed_chain),
             )
         )
         scenario = self.session.scenario
