@@ -80,6 +80,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a tick whose velocity QP is infeasible: hold, or solve it with slack-relaxed rows")
     p.add_argument("--closed-chain", choices=("compliant", "stiff"), default="compliant",  # = wbc.controller.CLOSED_CHAINS (tested)
                    help="closed-chain controller: compliant (soft joints + fast admittance, default) or stiff (before session 10)")
+    p.add_argument("--no-native-ccd", dest="native_ccd", action="store_false",
+                   help="collide convex pairs with libccd instead of MuJoCo's native collider (SceneConfig.native_ccd)")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last stdout line")
     return p
 
@@ -148,6 +150,7 @@ def main(argv: list[str] | None = None) -> int:
             camera_width=camera_hw[1],
             render_cameras=controller.needs_images or logger is not None,
             wbc=WBCConfig(qp_fallback=args.qp_fallback).with_closed_chain(args.closed_chain),
+            native_ccd=args.native_ccd,
         )
     )
     start = time.perf_counter()
@@ -179,6 +182,7 @@ def main(argv: list[str] | None = None) -> int:
         "latency_ms": args.latency_ms,
         "qp_fallback": args.qp_fallback,
         "closed_chain": args.closed_chain,
+        "native_ccd": args.native_ccd,
         "qp_failures": sum((r.events or {}).get("qp_failures", 0) for r in results),
         "qp_relaxed": sum((r.events or {}).get("qp_relaxed", 0) for r in results),
         "n_action_steps": controller.n_action_steps if args.policy != EXPERT else None,

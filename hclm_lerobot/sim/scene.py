@@ -51,6 +51,14 @@ class SceneConfig:
     camera: FisheyeConfig = field(default_factory=FisheyeConfig)
     robot: robot_lib.RobotModelConfig = field(default_factory=robot_lib.RobotModelConfig)
     third_person_hw: tuple[int, int] = (360, 640)
+    # MuJoCo's native convex collider (its default). In MuJoCo 4.0.1 it lets a cylinder whose body
+    # centre of mass is off the geom's centre fall through another cylinder when the two lie
+    # crosswise: the bottle (its cap moves the centre of mass 3.9 mm up the axis) toppled onto a
+    # round table top sinks up to 0.47 m into it and is thrown off at up to 8.6 m/s
+    # (tests/test_contact_physics.py). False: the libccd collider (mjDSBL_NATIVECCD), with which it
+    # rests on the top. Upright props, grasps (box fingers) and the rod (a capsule) are unaffected;
+    # the default stays True because every recorded figure and checkpoint ran with it.
+    native_ccd: bool = True
 
     def __post_init__(self) -> None:
         arena_lib.check_arena_name(self.arena)
@@ -132,6 +140,8 @@ class DualRobotScene:
         self.physics = mjcf.Physics.from_mjcf_model(root)
         self.model: mujoco.MjModel = self.physics.model.ptr
         self.data: mujoco.MjData = self.physics.data.ptr
+        if not cfg.native_ccd:
+            self.model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_NATIVECCD)
         self.robots = tuple(self._handles(n) for n in ROBOT_NAMES)
         self._substep_callbacks: list[Callable[[], None]] = []
         self._renderer: mujoco.Renderer | None = None

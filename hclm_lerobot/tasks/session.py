@@ -74,6 +74,8 @@ class SessionConfig:
     # Execution noise on expert-driven episodes (module docstring) [m]; 0: none.
     demo_noise_m: float = 0.0
     demo_noise_tau_s: float = 0.5
+    # SceneConfig.native_ccd: MuJoCo's native convex collider (default) or libccd (False), see there.
+    native_ccd: bool = True
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.demo_noise_m) and 0.0 <= self.demo_noise_m <= 0.1):
@@ -107,7 +109,11 @@ class Session:
         cfg = self.config
         self.scenario = make_scenario(cfg.task)
         self.orientation = Orientation.parse(cfg.orientation)
-        scene_cfg = SceneConfig(arena=self.scenario.arena, camera=FisheyeConfig(height=cfg.camera_height, width=cfg.camera_width))
+        scene_cfg = SceneConfig(
+            arena=self.scenario.arena,
+            camera=FisheyeConfig(height=cfg.camera_height, width=cfg.camera_width),
+            native_ccd=cfg.native_ccd,
+        )
         self.scene = DualRobotScene(scene_cfg)
         wbc = cfg.wbc or WBCConfig()
         from dataclasses import replace
