@@ -200,13 +200,14 @@ def test_table1_passes_the_unet_widths_to_training(monkeypatch, tmp_path):
 
     calls = []
     monkeypatch.setattr(ex, "_run_module", lambda module, argv, **kw: calls.append(argv))
-    args = ex.build_parser().parse_args(["table1", "--down-dims", "128,256", "--step-embed-dim", "64"])
+    args = ex.build_parser().parse_args(["table1", "--down-dims", "128,256", "--step-embed-dim", "64", "--n-obs-steps", "8"])
     ex._train_table1_policy(args, "carrying", "BW", tmp_path / "data", tmp_path / "run")
     assert "--policy.down_dims=[128,256]" in calls[0] and "--policy.diffusion_step_embed_dim=64" in calls[0]
+    assert "--policy.n_obs_steps=8" in calls[0]
     ex._train_table1_policy(ex.build_parser().parse_args(["table1"]), "carrying", "BW", tmp_path, tmp_path)
-    assert not any(a.startswith(("--policy.down_dims", "--policy.diffusion_step")) for a in calls[1])
+    assert not any(a.startswith(("--policy.down_dims", "--policy.diffusion_step", "--policy.n_obs_steps")) for a in calls[1])
     with pytest.raises(SystemExit):
         ex.build_parser().parse_args(["table1", "--down-dims", "128,x"])
-    for bad in (["--down-dims", "128,0"], ["--step-embed-dim", "0"], ["--step-embed-dim", "x"]):
+    for bad in (["--down-dims", "128,0"], ["--step-embed-dim", "0"], ["--step-embed-dim", "x"], ["--n-obs-steps", "0"]):
         with pytest.raises(SystemExit):
             ex.build_parser().parse_args(["table1", *bad])

@@ -564,6 +564,7 @@ def _train_table1_policy(args, task: str, frame: str, root: Path, run_dir: Path)
         f"--policy.use_ema={'true' if args.ema else 'false'}",
         *([f"--policy.down_dims=[{','.join(map(str, args.down_dims))}]"] if args.down_dims else []),
         *([f"--policy.diffusion_step_embed_dim={args.step_embed_dim}"] if args.step_embed_dim else []),
+        *([f"--policy.n_obs_steps={args.n_obs_steps}"] if args.n_obs_steps else []),
     ], threads=args.threads, parse_json=False)
 
 
@@ -639,7 +640,8 @@ def run_table1(args) -> dict:
     summary = {"experiment": "table1", "cells": cells, "table_markdown": table, "locomotion": args.locomotion,
                "demos": demos, "train_steps": args.train_steps, "batch_size": args.batch_size, "lr": args.lr,
                "prediction_type": args.prediction_type, "trials": args.trials, "seed": args.seed,
-               "demo_noise_m": args.demo_noise_m, "down_dims": args.down_dims, "step_embed_dim": args.step_embed_dim}
+               "demo_noise_m": args.demo_noise_m, "down_dims": args.down_dims, "step_embed_dim": args.step_embed_dim,
+               "n_obs_steps": args.n_obs_steps}
     _write_json(out / "table1.json", summary)
     return summary
 
@@ -812,6 +814,8 @@ def build_parser() -> argparse.ArgumentParser:
                            help="U-Net stage widths, e.g. 128,256 (--policy.down_dims; default: the policy's 64,128)")
             s.add_argument("--step-embed-dim", type=_positive_int, default=None,
                            help="diffusion-step embedding width (--policy.diffusion_step_embed_dim; default: the policy's 32)")
+            s.add_argument("--n-obs-steps", type=_positive_int, default=None,
+                           help="observation frames per inference (--policy.n_obs_steps; default: the policy's 2)")
     return p
 
 
