@@ -56,7 +56,7 @@ class SceneConfig:
     # crosswise: the bottle (its cap moves the centre of mass 3.9 mm up the axis) toppled onto a
     # round table top sinks up to 0.47 m into it and is thrown off at up to 8.6 m/s
     # (tests/test_contact_physics.py). False: the libccd collider (mjDSBL_NATIVECCD), with which it
-    # rests on the top. Upright props, grasps (box fingers) and the rod (a capsule) are unaffected;
+    # rests on the top. Upright props, grasps (box fingers) and the rod (one capsule, centre of mass on it) are unaffected;
     # the default stays True because every recorded figure and checkpoint ran with it.
     native_ccd: bool = True
 
