@@ -9,7 +9,7 @@ negative = penetration —, normal force [N]). Session 11 (the ``n_obs_steps`` 8
 seed 1009, nominal, compliant chain): B releases the bottle 4 cm from the target with its palm
 moving +x at ~0.1 m/s; the bottle leaves the fingers with 0.18 m/s and -1.8 rad/s of tip, falls
 flat on table B within 0.5 s, sinks 1.6 cm into the table top and is thrown off at 3.8 m/s — the
-first half is the policy's, the launch is the contact solver's (see docs/RESULTS.md §3.9).
+first half is the policy's, the launch is MuJoCo's native collider (docs/RESULTS.md §3.10; tests/test_contact_physics.py).
 """
 
 from __future__ import annotations
