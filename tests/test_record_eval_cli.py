@@ -428,6 +428,19 @@ def test_eval_rejects_a_frame_the_policy_was_not_trained_in(checkpoint, capsys):
     assert exc.value.code == 2 and "trained in frame BW" in capsys.readouterr().err
 
 
+def test_record_until_kept_stops_at_n_kept_episodes(tmp_path):
+    """--until-kept 1 of 3 attempts: the first (truncated, so kept) episode ends the recording."""
+    root = tmp_path / "until"
+    assert record_cli.main(_record_args(root, "local/until", 3, "--until-kept", "1", "--no-images")) == 0
+    assert LeRobotDataset("local/until", root=root).meta.total_episodes == 1
+
+
+def test_record_until_kept_must_fit_in_the_attempts(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        record_cli.main(_record_args(tmp_path / "x", "local/x", 2, "--until-kept", "3"))
+    assert exc.value.code == 2 and "until_kept" in capsys.readouterr().err
+
+
 def test_record_rejects_bad_arguments(tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         record_cli.main(_record_args(tmp_path / "x", "local/x", 1) + ["--task", "juggling"])

@@ -94,6 +94,7 @@ class RecorderConfig:
     locomotion: str = "legged"
     keep_failures: bool = False
     max_steps: int | None = None  # truncate (and keep) episodes at this many steps
+    until_kept: int | None = None  # stop once this many episodes are kept (``episodes`` caps the attempts)
     push_to_hub: bool = False
     lowpass_cutoff_hz: float = LOWPASS_CUTOFF_HZ
     demo_noise_m: float = 0.0  # DART execution noise [m] (tasks.session); the actions stay the expert's
@@ -104,6 +105,8 @@ class RecorderConfig:
             raise ConfigError(f"{self.episodes=} must be >= 1.")
         if self.max_steps is not None and self.max_steps < 2:
             raise ConfigError(f"{self.max_steps=} must be >= 2 (or None for whole episodes).")
+        if self.until_kept is not None and not 1 <= self.until_kept <= self.episodes:
+            raise ConfigError(f"{self.until_kept=} must be in [1, episodes={self.episodes}] (or None).")
         if self.camera_size < 8:
             raise ConfigError(f"{self.camera_size=} must be >= 8 px.")
         if "/" not in self.repo_id:
@@ -345,6 +348,9 @@ class Recorder:
     def run(self, progress: bool = True) -> RecordSummary:
         """Record ``cfg.episodes`` episodes (seeds ``seed .. seed + episodes - 1``) into a new dataset.
 
+        With ``cfg.until_kept = N`` it stops as soon as N episodes are kept, so a dataset of exactly
+        N successful demonstrations takes the first N successful seeds (``episodes`` caps the attempts).
+
         ``finalize()`` runs whatever happens; ``push_to_hub()`` only after a complete recording with
         at least one frame. A KeyboardInterrupt is re-raised after finalising.
         """
@@ -396,6 +402,8 @@ class Recorder:
                         summary.frames += len(buf)
                     summary.episodes.append(result._replace(kept=keep))
                     bar.update(1)
+                if cfg.until_kept is not None and sum(e.kept for e in summary.episodes) >= cfg.until_kept:
+                    break
         except KeyboardInterrupt:
             summary.interrupted = True
             raise

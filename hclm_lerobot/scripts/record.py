@@ -37,6 +37,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--locomotion", default="legged", help="legged (trained Go2 policy) or ideal")
     p.add_argument("--no-images", action="store_true", help="record no wrist images (state + environment state only)")
     p.add_argument("--keep-failures", action="store_true", help="also keep unsuccessful episodes")
+    p.add_argument("--until-kept", type=int, default=None, metavar="N",
+                   help="stop once N episodes are kept (e.g. 50 successful demonstrations); --episodes caps the attempts")
     p.add_argument("--max-steps", type=int, default=None, help="truncate every episode at this many 20 Hz steps (kept)")
     p.add_argument("--demo-noise-m", type=float, default=0.0,
                    help="DART: execution noise on the expert's approaches [m, per-axis std]; actions stay the expert's")
@@ -66,6 +68,7 @@ def main(argv: list[str] | None = None) -> int:
             locomotion=args.locomotion,
             keep_failures=args.keep_failures,
             max_steps=args.max_steps,
+            until_kept=args.until_kept,
             push_to_hub=args.push_to_hub,
             demo_noise_m=args.demo_noise_m,
             closed_chain=args.closed_chain,
