@@ -211,3 +211,26 @@ def test_table1_passes_the_unet_widths_to_training(monkeypatch, tmp_path):
     for bad in (["--down-dims", "128,0"], ["--step-embed-dim", "0"], ["--step-embed-dim", "x"], ["--n-obs-steps", "0"]):
         with pytest.raises(SystemExit):
             ex.build_parser().parse_args(["table1", *bad])
+
+
+def test_table1_records_until_the_demos_th_success(monkeypatch, tmp_path):
+    """table1 asks hclm-record for --demos kept episodes out of at most ceil(1.25 * demos) seeds."""
+    import hclm_lerobot.scripts.experiment as ex
+
+    class Recorded(Exception):
+        pass
+
+    calls = []
+
+    def fake_run(module, argv, **kw):
+        calls.append((module, argv))
+        raise Recorded
+
+    monkeypatch.setattr(ex, "_run_module", fake_run)
+    args = ex.build_parser().parse_args(["table1", "--tasks", "packing", "--output-dir", str(tmp_path)])
+    with pytest.raises(Recorded):
+        ex.run_table1(args)
+    module, argv = calls[0]
+    assert module == "hclm_lerobot.scripts.record"
+    assert argv[argv.index("--until-kept") + 1] == "50" and argv[argv.index("--episodes") + 1] == "63"
+    assert [ex.demo_attempts(n) for n in (1, 2, 4, 50)] == [2, 3, 5, 63]

@@ -605,6 +605,15 @@ def table1_frames(text: str) -> tuple[str, ...]:
     return frames
 
 
+def demo_attempts(demos: int) -> int:
+    """Seeds ``table1`` may try for ``demos`` successful demonstrations: ceil(1.25 * demos).
+
+    The recording stops at the ``demos``-th success (``hclm-record --until-kept``), so a task whose
+    expert drops a few episodes still gets the issue's 50 demonstrations, from the first successful seeds.
+    """
+    return -(-5 * demos // 4)
+
+
 def run_table1(args) -> dict:
     from concurrent.futures import ThreadPoolExecutor
 
@@ -616,7 +625,8 @@ def run_table1(args) -> dict:
         root = out / "data" / task
         if not (args.reuse_data and (root / "meta" / "info.json").is_file()):
             rec = _run_module("hclm_lerobot.scripts.record", [
-                "--task", task, "--episodes", str(args.demos), "--root", str(root), "--repo-id", f"local/hclm_{task}",
+                "--task", task, "--episodes", str(demo_attempts(args.demos)), "--until-kept", str(args.demos),
+                "--root", str(root), "--repo-id", f"local/hclm_{task}",
                 "--orientation", "nominal", "--seed", str(args.seed), "--locomotion", args.locomotion,
                 "--closed-chain", args.closed_chain,
                 "--no-images", "--no-video", "--demo-noise-m", str(args.demo_noise_m), "--json",
@@ -791,7 +801,8 @@ def build_parser() -> argparse.ArgumentParser:
                            help="closed-chain controller: compliant (default) or stiff (before session 10)")
         if name == "table1":
             s.add_argument("--tasks", default="carrying", help="comma-separated scenarios")
-            s.add_argument("--demos", type=int, default=50)
+            s.add_argument("--demos", type=int, default=50,
+                           help="successful expert demonstrations per task (tries up to ceil(1.25 x) seeds)")
             s.add_argument("--train-steps", type=int, default=3000)
             s.add_argument("--batch-size", type=int, default=64)
             s.add_argument("--lr", type=float, default=2e-4, help="learning rate (cosine schedule)")
