@@ -44,3 +44,46 @@ def test_relaxed_fallback_moves_out_where_the_hold_stays():
 def test_unknown_fallback_is_a_config_error():
     with pytest.raises(ConfigError, match="qp_fallback"):
         WBCConfig(qp_fallback="ignore")
+
+
+def _run_near_an_obstacle(release_band: bool, escape_speed_m_s: float = 0.25, steps: int = 6):
+    """Robot 0 starts inside the barrier circle of an obstacle behind it, at the distance where the
+    one-tick DCBF row ``2 dᵀv Δt >= γ (R² − |d|²)`` asks for ``escape_speed_m_s`` away from it: more
+    than the ±0.05 m/s base band around the (zero) reference allows, less than the 0.6 m/s limit."""
+    cfg = WBCConfig(use_mpc=False, qp_release_band=release_band)
+    session = Session(SessionConfig(task="carrying", locomotion="ideal", render_cameras=False, wbc=cfg))
+    try:
+        obs = session.reset(0)
+        ctrl = session.controller
+        pos, quat = session.scene.base_pose(0)
+        yaw = 2.0 * np.arctan2(quat[3], quat[0])
+        heading = np.array([np.cos(yaw), np.sin(yaw)])
+        radius = 0.2
+        ctrl.set_obstacles([CircleObstacle((0.0, 0.0), radius)])
+        (_, big_r), = [b for b in ctrl._barrier_list(0, [session.scene.base_pose(0), session.scene.base_pose(1)])
+                       if np.allclose(b[0], 0.0)]
+        # |v| = γ (R² − d²) / (2 d Δt)  ->  d² + (2 Δt |v| / γ) d − R² = 0
+        k = 2.0 * cfg.tick_dt_s * escape_speed_m_s / cfg.qp_dcbf_gamma_per_tick
+        d = (-k + np.sqrt(k * k + 4.0 * big_r**2)) / 2.0
+        centre = pos[:2] - d * heading  # behind the robot: the escape is straight ahead
+        ctrl.set_obstacles([CircleObstacle(tuple(centre), radius)])
+        held = 0
+        for _ in range(steps):
+            session.step(obs.ee_pos, obs.ee_quat, np.zeros(2))
+            held += int(ctrl._last_info.qp_failed[0])
+        moved = float(np.linalg.norm(session.scene.base_pose(0)[0][:2] - centre) - d)
+        return dict(ctrl.stats), held, moved, d, big_r
+    finally:
+        session.close()
+
+
+def test_band_release_obeys_the_barrier_where_the_band_would_hold():
+    stats_off, held_off, moved_off, d, big_r = _run_near_an_obstacle(False)
+    stats_on, held_on, moved_on, _, _ = _run_near_an_obstacle(True)
+    assert 0.0 < d < big_r  # inside the barrier circle, the row asks for 0.25 m/s > the 0.05 m/s band
+    # without the release the banded QP is infeasible and the robot holds where it is
+    assert stats_off["qp_failures"] > 0 and stats_off["qp_band_released"] == 0 and held_off == 6  # every step's last tick held
+    # with it every failed banded tick is solved without the band, nothing holds, and the base
+    # leaves the circle's centre faster than the band's 0.05 m/s would let it
+    assert stats_on["qp_failures"] > 0 and stats_on["qp_band_released"] == stats_on["qp_failures"] and held_on == 0
+    assert moved_on > moved_off + 0.01, (moved_on, moved_off)

@@ -232,6 +232,8 @@ def test_eval_expert_in_process(capsys):
     result = _last_json(capsys.readouterr().out)
     assert result["policy"] == "expert" and result["seeds"] == [1, 2] and result["failures"] == {"max_steps": 2}
     assert result["qp_fallback"] == "hold" and result["qp_failures"] == sum(d["qp_failures"] for d in result["trial_details"])
+    assert result["qp_band_release"] is True
+    assert result["qp_band_released"] == sum(d["qp_band_released"] for d in result["trial_details"]) <= result["qp_failures"]
 
 
 def test_eval_trial_details_show_the_experts_two_holding_grasps(capsys):

@@ -471,5 +471,6 @@ def run_trial(session, controller: Controller, seed: int, max_steps: int | None 
     else:
         success, reason = False, MAX_STEPS_REASON
     stats = session.controller.stats  # this episode's (reset with the session)
-    details = events.as_dict() | {"qp_failures": int(stats["qp_failures"]), "qp_relaxed": int(stats["qp_relaxed"])}
+    details = events.as_dict() | {"qp_failures": int(stats["qp_failures"]), "qp_band_released": int(stats["qp_band_released"]),
+                                  "qp_relaxed": int(stats["qp_relaxed"])}
     return TrialResult(int(seed), success, reason, step, float(session.time_s), time.perf_counter() - start, details)

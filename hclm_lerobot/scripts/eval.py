@@ -11,8 +11,10 @@ whole-body controller. ``--latency-ms L`` delays every chunk by ceil(L / 50 ms) 
 The policy's frame (BW or W) comes from its config; ``--frame`` must agree with it when given.
 With --json the last stdout line is one JSON object:
 {"task", "orientation", "frame", "policy", "trials", "successes", "success_rate", "failures", "seeds", ...,
- "qp_fallback", "qp_failures", "qp_relaxed" (velocity-QP solves that failed / were rescued by the relaxed QP), "closed_chain",
- "trial_details": [per trial: seed, success, reason, closes, prop_shift_before_grasp_m, longest_still_s, qp_failures, qp_relaxed],
+ "qp_fallback", "qp_band_release", "qp_failures", "qp_band_released", "qp_relaxed" (velocity-QP solves that failed /
+ were solved without the base band / were rescued by the relaxed QP), "closed_chain",
+ "trial_details": [per trial: seed, success, reason, closes, prop_shift_before_grasp_m, longest_still_s, qp_failures, qp_band_released,
+ qp_relaxed],
  "failure_modes": {"missed_grasp", "prop_knocked_before_grasp", "slipped", "stalled"}}  (counts over failed trials)
 
 Example:
@@ -77,7 +79,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default=None, help="torch device for the policy (default: the checkpoint's if available, else cpu)")
     p.add_argument("--rerun", type=Path, default=None, help="write a rerun recording (.rrd) of all trials")
     p.add_argument("--qp-fallback", choices=("hold", "relax"), default="hold",  # = wbc.controller.QP_FALLBACKS (tested)
-                   help="a tick whose velocity QP is infeasible: hold, or solve it with slack-relaxed rows")
+                   help="a tick whose velocity QP is infeasible even without the base band: hold, or solve it with slack-relaxed rows")
+    p.add_argument("--no-qp-band-release", dest="qp_band_release", action="store_false",
+                   help="an infeasible velocity QP goes straight to --qp-fallback, not first re-solved without the base band "
+                        "(WBCConfig.qp_release_band; the controller before session 15)")
     p.add_argument("--closed-chain", choices=("compliant", "stiff"), default="compliant",  # = wbc.controller.CLOSED_CHAINS (tested)
                    help="closed-chain controller: compliant (soft joints + fast admittance, default) or stiff (before session 10)")
     p.add_argument("--no-native-ccd", dest="native_ccd", action="store_false",
@@ -149,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
             camera_height=camera_hw[0],
             camera_width=camera_hw[1],
             render_cameras=controller.needs_images or logger is not None,
-            wbc=WBCConfig(qp_fallback=args.qp_fallback).with_closed_chain(args.closed_chain),
+            wbc=WBCConfig(qp_fallback=args.qp_fallback, qp_release_band=args.qp_band_release).with_closed_chain(args.closed_chain),
             native_ccd=args.native_ccd,
         )
     )
@@ -181,9 +186,11 @@ def main(argv: list[str] | None = None) -> int:
         "locomotion": args.locomotion,
         "latency_ms": args.latency_ms,
         "qp_fallback": args.qp_fallback,
+        "qp_band_release": args.qp_band_release,
         "closed_chain": args.closed_chain,
         "native_ccd": args.native_ccd,
         "qp_failures": sum((r.events or {}).get("qp_failures", 0) for r in results),
+        "qp_band_released": sum((r.events or {}).get("qp_band_released", 0) for r in results),
         "qp_relaxed": sum((r.events or {}).get("qp_relaxed", 0) for r in results),
         "n_action_steps": controller.n_action_steps if args.policy != EXPERT else None,
         "chunk_blend_steps": controller.blend_steps if args.policy != EXPERT else None,

@@ -23,10 +23,11 @@ Per tick (``tick_dt_s`` = 10 ms), for each robot ``i``:
    feed force back as position steps); the base twist goes to the locomotion layer in the
    heading frame, grippers get their commands.
 
-A QP failure (:class:`SolverError`) is turned into a safe hold for that tick (zero base twist,
-arm targets kept), or with ``qp_fallback="relax"`` into the solution of the QP whose rows (barriers,
-heading speed limits) are softened by penalised slacks; both are counted in
-:attr:`WholeBodyController.stats`.
+A QP failure (:class:`SolverError`) is first retried without the base band around the MPC
+reference (``qp_release_band``: limits, heading and barrier rows kept, so safety outranks tracking);
+if that fails too it is turned into a safe hold for that tick (zero base twist, arm targets kept),
+or with ``qp_fallback="relax"`` into the solution of the QP whose rows (barriers, heading speed
+limits) are softened by penalised slacks; all are counted in :attr:`WholeBodyController.stats`.
 """
 
 from __future__ import annotations
@@ -135,6 +136,12 @@ class WBCConfig:
     # Half-width of the band (vx, vy [m/s], ωz [rad/s]) around the filtered MPC reference in which
     # the QP may choose the base twist; None lets the QP move the base freely.
     base_freedom: tuple[float, float, float] | None = (0.05, 0.05, 0.1)
+    # A tick whose velocity QP with the base band is infeasible is first solved again without the
+    # band (velocity limits, heading and barrier rows kept): the band is a tracking preference, the
+    # barrier a safety row, and where they conflict (the base inside a table's circumscribed circle,
+    # which the MPC's superellipse allows, while the band caps the escape speed) the barrier wins.
+    # Only if that fails too does ``qp_fallback`` apply. False: straight to ``qp_fallback``.
+    qp_release_band: bool = True
     # What a tick whose velocity QP is not solved (infeasible rows) executes: "hold" (zero base
     # twist, arm targets kept) or "relax" (the QP with its rows softened by slacks, always feasible:
     # VelocityQP.solve_relaxed; a hold only if that fails too).
@@ -308,9 +315,10 @@ class WholeBodyController:
         self.shared_object = None
         self._soft_servos = True  # forces the restore below
         self._set_soft_servos(False)
-        # qp_failures: QP solves that failed; qp_relaxed: of those, rescued by the relaxed fallback
-        # (the others held); qp_relax_violation_max: the largest row violation a rescue left.
-        self.stats = {"qp_failures": 0, "qp_relaxed": 0, "qp_relax_violation_max": 0.0, "mpc_failures": 0, "ticks": 0}
+        # qp_failures: QP solves (with the base band) that failed; qp_band_released: of those, solved
+        # without the band; qp_relaxed: of the rest, rescued by the relaxed fallback (the others
+        # held); qp_relax_violation_max: the largest row violation a rescue left.
+        self.stats = {"qp_failures": 0, "qp_band_released": 0, "qp_relaxed": 0, "qp_relax_violation_max": 0.0, "mpc_failures": 0, "ticks": 0}
         self._last_info: TickInfo | None = None
 
     def set_targets(self, pos, quat, gripper) -> EETargets:
@@ -401,6 +409,7 @@ class WholeBodyController:
             lb, ub = bounds.lower.copy(), bounds.upper.copy()
             lb[list(UNCONTROLLED_BASE_AXES)] = 0.0
             ub[list(UNCONTROLLED_BASE_AXES)] = 0.0
+            unbanded = Bounds(lb.copy(), ub.copy())
             if cfg.base_freedom is not None:
                 # The base follows the (filtered) MPC reference within a small band: the arm, not
                 # the legs, absorbs fast EE errors, and the QP plans with the base motion it will get.
@@ -417,7 +426,15 @@ class WholeBodyController:
                 nu = self.qp[i].solve(problem)
             except SolverError:
                 self.stats["qp_failures"] += 1
-                nu = self._qp_fallback(i, problem)
+                nu = None
+                if cfg.qp_release_band and cfg.base_freedom is not None:
+                    try:
+                        nu = self.qp[i].solve(build_qp(tasks, unbanded, cfg.qp, constraints))
+                        self.stats["qp_band_released"] += 1
+                    except SolverError:
+                        nu = None
+                if nu is None:
+                    nu = self._qp_fallback(i, problem)
                 qp_failed[i] = nu is None
                 if nu is None:
                     nu = np.zeros(12)
