@@ -87,3 +87,15 @@ def test_band_release_obeys_the_barrier_where_the_band_would_hold():
     # leaves the circle's centre faster than the band's 0.05 m/s would let it
     assert stats_on["qp_failures"] > 0 and stats_on["qp_band_released"] == stats_on["qp_failures"] and held_on == 0
     assert moved_on > moved_off + 0.01, (moved_on, moved_off)
+
+
+def test_cli_flag_turns_the_band_release_off_in_every_experiment():
+    from hclm_lerobot.scripts import experiment
+
+    parser = experiment.build_parser()
+    for name in ("push", "obstacle", "compliance", "table1", "latency", "openloop"):
+        assert parser.parse_args([name]).qp_band_release is True
+        off = parser.parse_args([name, "--no-qp-band-release"])
+        assert off.qp_band_release is False
+        if name != "compliance":
+            assert experiment._wbc(off).qp_release_band is False

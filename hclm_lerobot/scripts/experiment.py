@@ -55,10 +55,10 @@ def _write_json(path: Path, data: dict) -> None:
 
 
 def _wbc(args):
-    """The WBCConfig of a run: the default with ``--closed-chain``'s preset."""
+    """The WBCConfig of a run: the default with ``--closed-chain``'s preset (and ``--no-qp-band-release``)."""
     from hclm_lerobot.wbc.controller import WBCConfig
 
-    return WBCConfig().with_closed_chain(args.closed_chain)
+    return WBCConfig(qp_release_band=args.qp_band_release).with_closed_chain(args.closed_chain)
 
 
 # ------------------------------------------------------------------------------------------ push
@@ -428,7 +428,7 @@ def run_compliance(args) -> dict:
     runs = []
     for task in progress(tasks, desc="compliance"):
         for chain in chains:
-            wbc = WBCConfig().with_closed_chain(chain)
+            wbc = WBCConfig(qp_release_band=args.qp_band_release).with_closed_chain(chain)
             if args.servo_kp_scale is not None:
                 wbc = replace(wbc, closed_chain_servo_kp_scale=args.servo_kp_scale)
             if args.servo_kv_scale is not None:
@@ -586,7 +586,7 @@ def _table1_frame(args, task: str, frame: str, root: Path) -> list[dict]:
         res = _run_module("hclm_lerobot.scripts.eval", [
             "--task", task, "--orientation", orientation, "--frame", frame, "--policy", str(ckpt),
             "--trials", str(args.trials), "--seed", str(args.seed + 1000), "--locomotion", args.locomotion, "--json",
-            "--closed-chain", args.closed_chain,
+            "--closed-chain", args.closed_chain, *([] if args.qp_band_release else ["--no-qp-band-release"]),
             *(["--samples", str(args.samples)] if args.samples is not None else []),
         ], threads=args.threads)
         cells.append({"task": task, "frame": frame, "orientation": orientation, "successes": res["successes"],
@@ -693,7 +693,7 @@ def run_latency(args) -> dict:
         res = _run_module("hclm_lerobot.scripts.eval", [
             "--task", args.task, "--orientation", args.orientation, "--policy", str(args.policy),
             "--trials", str(args.trials), "--seed", str(args.seed), "--locomotion", args.locomotion,
-            "--closed-chain", args.closed_chain,
+            "--closed-chain", args.closed_chain, *([] if args.qp_band_release else ["--no-qp-band-release"]),
             "--latency-ms", str(latency_ms), "--json",
         ], threads=args.threads)
         return {"latency_ms": latency_ms, "latency_steps": res["latency_steps"], "successes": res["successes"],
@@ -766,6 +766,9 @@ def build_parser() -> argparse.ArgumentParser:
         s.add_argument("--seed", type=int, default=0)
         s.add_argument("--quick", action="store_true", help="the smallest size (for tests)")
         s.add_argument("--json", action="store_true")
+        s.add_argument("--no-qp-band-release", dest="qp_band_release", action="store_false",
+                       help="an infeasible velocity QP holds at once instead of being re-solved without the base band "
+                            "(WBCConfig.qp_release_band; the controller before session 15; hclm-record has no such flag)")
         s.add_argument("--locomotion", choices=("legged", "ideal"), default="legged")
         if name == "push":
             s.add_argument("--task", default="carrying", help="scenario for the success-rate part")
