@@ -99,3 +99,12 @@ def test_cli_flag_turns_the_band_release_off_in_every_experiment():
         assert off.qp_band_release is False
         if name != "compliance":
             assert experiment._wbc(off).qp_release_band is False
+
+
+def test_eval_and_demo_take_the_band_release_flag():
+    from hclm_lerobot.scripts import demo, eval as eval_cli
+
+    for cli, required in ((demo, []), (eval_cli, ["--task", "packing"])):
+        parser = cli.build_parser()
+        assert parser.parse_args(required).qp_band_release is True
+        assert parser.parse_args([*required, "--no-qp-band-release"]).qp_band_release is False

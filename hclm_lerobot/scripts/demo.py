@@ -28,6 +28,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--video-every", type=int, default=1, help="write every k-th 20 Hz step to the video")
     p.add_argument("--no-video", action="store_true")
     p.add_argument("--no-rerun", action="store_true")
+    p.add_argument("--no-qp-band-release", dest="qp_band_release", action="store_false",
+                   help="an infeasible velocity QP goes straight to --qp-fallback (the controller before session 15)")
     p.add_argument("--qp-fallback", choices=("hold", "relax"), default="hold",  # = wbc.controller.QP_FALLBACKS (tested)
                    help="a tick whose velocity QP is infeasible: hold, or solve it with slack-relaxed rows")
     p.add_argument("--closed-chain", choices=("compliant", "stiff"), default="compliant",  # = wbc.controller.CLOSED_CHAINS (tested)
@@ -43,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     from hclm_lerobot.wbc.controller import WBCConfig
 
     session = Session(SessionConfig(task=args.task, orientation=args.orientation, seed=args.seed, locomotion=args.locomotion,
-                                    wbc=WBCConfig(qp_fallback=args.qp_fallback).with_closed_chain(args.closed_chain)))
+                                    wbc=WBCConfig(qp_fallback=args.qp_fallback, qp_release_band=args.qp_band_release).with_closed_chain(args.closed_chain)))
     out_dir = args.output_dir
     out_dir.mkdir(parents=True, exist_ok=True)
     video_path = out_dir / "demo.mp4"
@@ -98,6 +100,7 @@ def main(argv: list[str] | None = None) -> int:
         "qp_failures": session.controller.stats["qp_failures"],
         "qp_fallback": args.qp_fallback,
         "closed_chain": args.closed_chain,
+        "qp_band_released": session.controller.stats["qp_band_released"],
         "qp_relaxed": session.controller.stats["qp_relaxed"],
         "qp_relax_violation_max": session.controller.stats["qp_relax_violation_max"],
     }
