@@ -97,8 +97,11 @@ def test_cli_flag_turns_the_band_release_off_in_every_experiment():
         assert parser.parse_args([name]).qp_band_release is True
         off = parser.parse_args([name, "--no-qp-band-release"])
         assert off.qp_band_release is False
-        if name != "compliance":
+        assert experiment._wbc(off, "compliant").qp_release_band is False
+        if name != "compliance":  # its --closed-chain may name both presets
             assert experiment._wbc(off).qp_release_band is False
+            assert experiment._eval_wbc_args(off)[-1] == "--no-qp-band-release"
+            assert "--no-qp-band-release" not in experiment._eval_wbc_args(parser.parse_args([name]))
 
 
 def test_eval_and_demo_take_the_band_release_flag():

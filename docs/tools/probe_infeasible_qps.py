@@ -61,7 +61,7 @@ def analyse(out: Path) -> None:
     files = sorted(glob.glob(str(out / "*.pkl")))
     infeasible = 0
     for k, fn in enumerate(files):
-        p = QPProblem(**pickle.load(open(fn, "rb")))
+        p = QPProblem(**pickle.loads(Path(fn).read_bytes()))
         ok = _feasible(p.C, p.l, p.u, p.lb, p.ub)
         infeasible += not ok
         if k % 8 == 0 and not ok:

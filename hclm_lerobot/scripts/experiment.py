@@ -54,11 +54,17 @@ def _write_json(path: Path, data: dict) -> None:
     path.write_text(json.dumps(data, indent=2, default=float))
 
 
-def _wbc(args):
-    """The WBCConfig of a run: the default with ``--closed-chain``'s preset (and ``--no-qp-band-release``)."""
+def _wbc(args, chain: str | None = None):
+    """The WBCConfig of a run: the default with ``chain``'s preset (default ``--closed-chain``'s)
+    and ``--no-qp-band-release``."""
     from hclm_lerobot.wbc.controller import WBCConfig
 
-    return WBCConfig(qp_release_band=args.qp_band_release).with_closed_chain(args.closed_chain)
+    return WBCConfig(qp_release_band=args.qp_band_release).with_closed_chain(chain or args.closed_chain)
+
+
+def _eval_wbc_args(args) -> list[str]:
+    """The controller options of a run as ``hclm-eval`` arguments (the twin of :func:`_wbc`)."""
+    return ["--closed-chain", args.closed_chain, *([] if args.qp_band_release else ["--no-qp-band-release"])]
 
 
 # ------------------------------------------------------------------------------------------ push
@@ -421,14 +427,12 @@ def compliance_chains(text: str) -> tuple[str, ...]:
 
 def run_compliance(args) -> dict:
     """Peak ‖f_int‖ with and without admittance, per task and closed-chain preset."""
-    from hclm_lerobot.wbc.controller import WBCConfig
-
     tasks = ("carrying", "handover_kitchen") if not args.quick else ("carrying",)
     chains = compliance_chains(args.closed_chain)
     runs = []
     for task in progress(tasks, desc="compliance"):
         for chain in chains:
-            wbc = WBCConfig(qp_release_band=args.qp_band_release).with_closed_chain(chain)
+            wbc = _wbc(args, chain)
             if args.servo_kp_scale is not None:
                 wbc = replace(wbc, closed_chain_servo_kp_scale=args.servo_kp_scale)
             if args.servo_kv_scale is not None:
@@ -586,7 +590,7 @@ def _table1_frame(args, task: str, frame: str, root: Path) -> list[dict]:
         res = _run_module("hclm_lerobot.scripts.eval", [
             "--task", task, "--orientation", orientation, "--frame", frame, "--policy", str(ckpt),
             "--trials", str(args.trials), "--seed", str(args.seed + 1000), "--locomotion", args.locomotion, "--json",
-            "--closed-chain", args.closed_chain, *([] if args.qp_band_release else ["--no-qp-band-release"]),
+            *_eval_wbc_args(args),
             *(["--samples", str(args.samples)] if args.samples is not None else []),
         ], threads=args.threads)
         cells.append({"task": task, "frame": frame, "orientation": orientation, "successes": res["successes"],
@@ -693,7 +697,7 @@ def run_latency(args) -> dict:
         res = _run_module("hclm_lerobot.scripts.eval", [
             "--task", args.task, "--orientation", args.orientation, "--policy", str(args.policy),
             "--trials", str(args.trials), "--seed", str(args.seed), "--locomotion", args.locomotion,
-            "--closed-chain", args.closed_chain, *([] if args.qp_band_release else ["--no-qp-band-release"]),
+            *_eval_wbc_args(args),
             "--latency-ms", str(latency_ms), "--json",
         ], threads=args.threads)
         return {"latency_ms": latency_ms, "latency_steps": res["latency_steps"], "successes": res["successes"],

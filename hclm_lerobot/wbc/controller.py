@@ -409,8 +409,10 @@ class WholeBodyController:
             lb, ub = bounds.lower.copy(), bounds.upper.copy()
             lb[list(UNCONTROLLED_BASE_AXES)] = 0.0
             ub[list(UNCONTROLLED_BASE_AXES)] = 0.0
-            unbanded = Bounds(lb.copy(), ub.copy())
+            unbanded = None
             if cfg.base_freedom is not None:
+                if cfg.qp_release_band:
+                    unbanded = Bounds(lb.copy(), ub.copy())  # for a failed tick's band release (_qp_fallback)
                 # The base follows the (filtered) MPC reference within a small band: the arm, not
                 # the legs, absorbs fast EE errors, and the QP plans with the base motion it will get.
                 band = np.asarray(cfg.base_freedom)
@@ -426,15 +428,8 @@ class WholeBodyController:
                 nu = self.qp[i].solve(problem)
             except SolverError:
                 self.stats["qp_failures"] += 1
-                nu = None
-                if cfg.qp_release_band and cfg.base_freedom is not None:
-                    try:
-                        nu = self.qp[i].solve(build_qp(tasks, unbanded, cfg.qp, constraints))
-                        self.stats["qp_band_released"] += 1
-                    except SolverError:
-                        nu = None
-                if nu is None:
-                    nu = self._qp_fallback(i, problem)
+                unbanded_problem = build_qp(tasks, unbanded, cfg.qp, constraints) if unbanded is not None else None
+                nu = self._qp_fallback(i, problem, unbanded_problem)
                 qp_failed[i] = nu is None
                 if nu is None:
                     nu = np.zeros(12)
@@ -469,8 +464,20 @@ class WholeBodyController:
         partner = partner_p[None, :] + t * partner_v[None, :]
         return mpc.solve(x0, ref, partner, self.obstacles)
 
-    def _qp_fallback(self, i: int, problem) -> np.ndarray | None:
-        """ν of the row-relaxed QP with ``qp_fallback="relax"`` (None: hold this tick)."""
+    def _qp_fallback(self, i: int, problem, unbanded_problem=None) -> np.ndarray | None:
+        """ν for a tick whose banded QP ``problem`` failed (None: hold this tick).
+
+        First ``unbanded_problem`` (the same QP without the base band; given with ``qp_release_band``),
+        then the row-relaxed ``problem`` with ``qp_fallback="relax"``.
+        """
+        if unbanded_problem is not None:
+            try:
+                nu = self.qp[i].solve(unbanded_problem)
+            except SolverError:
+                pass
+            else:
+                self.stats["qp_band_released"] += 1
+                return nu
         if self.config.qp_fallback != "relax":
             return None
         try:
