@@ -55,6 +55,26 @@ def dump(eval_args: list[str], out: Path) -> int:
     return rc
 
 
+def _explain_barrier_row(p, r: int, tick_dt_s: float = 0.01, gamma_qp: float = 0.05,
+                         gamma_mpc: float = 0.3, mpc_dt_s: float = 0.1) -> None:
+    """For a DCBF row ``2Δt dᵀv_xy >= −γ h`` (nonzero only on v_x, v_y; WholeBodyController._qp_barriers):
+    the barrier value h [m²], the outward speed it demands, ``−γ h / (2Δt‖d‖)`` [m/s], the most the base
+    band allows along ``d̂``, the band centre's (the filtered MPC reference) and what the MPC's own DCBF
+    would demand, ``−γ_mpc h / (2 dt_mpc ‖d‖)`` (defaults: WBCConfig / MPCConfig)."""
+    row = p.C[r]
+    if np.any(row[2:] != 0) or not np.any(row[:2] != 0):
+        return
+    d = row[:2] / (2 * tick_dt_s)
+    dist, n = float(np.linalg.norm(d)), row[:2] / np.linalg.norm(row[:2])
+    h = -float(p.l[r]) / gamma_qp
+    demand = float(p.l[r]) / float(np.linalg.norm(row[:2]))
+    band_max = float(sum(max(n[a] * p.lb[a], n[a] * p.ub[a]) for a in range(2)))
+    centre = float(n @ (0.5 * (p.lb[:2] + p.ub[:2])))
+    mpc = -gamma_mpc * h / (2 * mpc_dt_s * dist)
+    print(f"    row {r}: h = {h:.4f} m², ‖d‖ = {dist:.3f} m; outward speed demanded {demand:.3f} m/s, "
+          f"band max {band_max:.3f}, band centre {centre:.3f}, MPC DCBF would demand {mpc:.3f}")
+
+
 def analyse(out: Path) -> None:
     from hclm_lerobot.wbc.qp import QPProblem
 
@@ -74,6 +94,8 @@ def analyse(out: Path) -> None:
                 if _feasible(p.C, p.l, p.u, lb, ub):
                     axes.append(a)
             print(f"{Path(fn).stem}: infeasible; removing row {rows} or freeing box axis {axes} makes it feasible")
+            for r in rows:
+                _explain_barrier_row(p, r)
     print(f"{infeasible} of {len(files)} saved problems infeasible (HiGHS)")
 
 

@@ -138,8 +138,10 @@ class WBCConfig:
     base_freedom: tuple[float, float, float] | None = (0.05, 0.05, 0.1)
     # A tick whose velocity QP with the base band is infeasible is first solved again without the
     # band (velocity limits, heading and barrier rows kept): the band is a tracking preference, the
-    # barrier a safety row, and where they conflict (the base inside a table's circumscribed circle,
-    # which the MPC's superellipse allows, while the band caps the escape speed) the barrier wins.
+    # barrier a safety row, and where they conflict the barrier wins. They conflict when the base is
+    # inside a keep-out circle (h < 0, the legs lag the commanded base): the QP's one-tick DCBF asks
+    # for ḣ >= γ_qp|h|/Δt = 5|h| /s, the MPC (same circle) plans the slower exit γ|h|/dt_mpc = 3|h| /s,
+    # low-passed at base_cmd_cutoff_hz, and a ±0.05 m/s band cannot cover the difference.
     # Only if that fails too does ``qp_fallback`` apply. False: straight to ``qp_fallback``.
     qp_release_band: bool = True
     # What a tick whose velocity QP is not solved (infeasible rows) executes: "hold" (zero base
