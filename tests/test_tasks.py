@@ -109,3 +109,37 @@ def test_bad_action_changes_nothing(carrying_session):
     with pytest.raises(ActionError):
         s.step(obs.ee_pos, np.zeros((2, 4)), np.zeros(2))
     assert np.array_equal(qpos, s.scene.data.qpos)
+
+
+def test_packing_handle_grasp_sits_between_the_pads():
+    """At A's close the handle is HANDLE_GRASP_DEPTH_M behind the EE site, with the whole bar between
+    the finger pads (measured from the compiled finger geoms, not the constants) at least 1.5 cm inside
+    the tips, and the tips short of the container's wall; after the lift the container is held."""
+    from hclm_lerobot.sim import arena as arena_lib
+    from hclm_lerobot.tasks.packing import HANDLE_GRASP_DEPTH_M
+
+    s = Session(SessionConfig(task="packing", locomotion="ideal", render_cameras=False))
+    s.reset(4)
+    m, d = s.scene.model, s.scene.data
+    rob = s.scene.robots[0]
+    while s.expert.segment.name != "A_close":
+        act = s.expert_action()
+        s.step(act.pos, act.quat, act.gripper)
+    R, p = d.xmat[rob.gripper_body].reshape(3, 3), d.xpos[rob.gripper_body]
+    to_gripper = lambda x: R.T @ (x - p)  # noqa: E731
+    handle = to_gripper(d.geom_xpos[m.geom("container_handle").id])
+    ee = to_gripper(d.site_xpos[rob.ee_site])
+    assert handle[0] == pytest.approx(ee[0] - HANDLE_GRASP_DEPTH_M, abs=0.003)
+    assert abs(handle[1]) < 0.003 and abs(handle[2] - ee[2]) < 0.006
+    pads = [gid for gid in range(m.ngeom) if m.geom_bodyid[gid] in rob.finger_bodies]
+    tip = max(to_gripper(d.geom_xpos[g])[0] + m.geom_size[g][0] for g in pads)  # boxes along gripper x
+    root = min(to_gripper(d.geom_xpos[g])[0] - m.geom_size[g][0] for g in pads)
+    r = arena_lib.CONTAINER_HANDLE_RADIUS_M
+    assert handle[0] + r <= tip - 0.015 and handle[0] - r >= root + 0.01
+    wall = to_gripper(d.geom_xpos[m.geom("container_wall1").id])[0] - m.geom_size[m.geom("container_wall1").id][0]
+    assert tip < wall - 0.005, (tip, wall)
+    while s.expert.segment.name != "B_lift":
+        act = s.expert_action()
+        s.step(act.pos, act.quat, act.gripper)
+    assert s.scene.grasping(0, "container")
+    s.close()

@@ -35,6 +35,14 @@ CONTAINER_MASS_KG = 0.25
 CONTAINER_HANDLE_RADIUS_M = 0.012
 CONTAINER_HANDLE_HALF_HEIGHT_M = 0.045
 CONTAINER_HANDLE_OFFSET_M = 0.11  # handle axis to container centre, along -x
+# The handle's contacts (only the fingers touch it) use a 2 ms time constant (= 2 × the 1 ms physics
+# step, the stiffest MuJoCo integrates stably) and the pads' impedance, winning the mix (solmix).
+# With the default mix (≈ 12 ms) a held container crept out of a jittering grip at ≈ 1 mm/s,
+# far inside the friction cone (soft-contact creep: slip ∝ τ); with 2 ms, 0.12 mm/s
+# (docs/RESULTS.md §3.13; tests/test_contact_physics.py).
+CONTAINER_HANDLE_SOLREF = (0.002, 1.0)
+CONTAINER_HANDLE_SOLIMP = (0.95, 0.99, 0.001)
+CONTAINER_HANDLE_SOLMIX = 1000.0
 TABLE_HEIGHT_M = 0.36
 TABLE_RADIUS_M = 0.28  # round tables: their footprint is exactly the MPC's circular barrier
 PROP_FRICTION = (1.2, 0.02, 0.001)
@@ -144,7 +152,8 @@ def _add_props(root: mjcf.RootElement) -> None:
     off = CONTAINER_HANDLE_OFFSET_M
     box.add(
         "geom", name="container_handle", type="cylinder", pos=[-off, 0, 0.01],
-        size=[CONTAINER_HANDLE_RADIUS_M, CONTAINER_HANDLE_HALF_HEIGHT_M], mass=0.03, rgba=[0.3, 0.3, 0.3, 1], **common,
+        size=[CONTAINER_HANDLE_RADIUS_M, CONTAINER_HANDLE_HALF_HEIGHT_M], mass=0.03, rgba=[0.3, 0.3, 0.3, 1],
+        solref=CONTAINER_HANDLE_SOLREF, solimp=CONTAINER_HANDLE_SOLIMP, solmix=CONTAINER_HANDLE_SOLMIX, **common,
     )
     for k, dz in enumerate((0.035, -0.015)):
         box.add(

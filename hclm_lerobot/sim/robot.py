@@ -57,6 +57,11 @@ ARM_ACTUATORS = tuple(f"act_{name}" for name in arx.ARM_JOINT_NAMES)
 # Render groups: 0 world/props, 1 arm + gripper primitives, 2 Go2 visual meshes,
 # 3 Go2 collision primitives (drawn by the low-poly wrist cameras instead of the meshes).
 GROUP_ARM = 1
+# Finger pads along the gripper frame's x axis [m]: from the finger root to the fingertip, which
+# lies FINGERTIP_BEYOND_EE_M past the EE site (the tool centre point).
+FINGER_ROOT_X_M = 0.05
+FINGERTIP_BEYOND_EE_M = 0.02
+EE_IN_GRIPPER_X_M = arx.EE_OFFSET_M[0] - arx.GRIPPER_OFFSET_M[0]
 ARM_COLOR = (0.55, 0.57, 0.62, 1.0)
 FINGER_COLOR = (0.15, 0.15, 0.15, 1.0)
 TRUNK_PRIMITIVE_COLOR = (0.2, 0.2, 0.22, 1.0)
@@ -185,9 +190,9 @@ class Go2ArxRobot(composer.Entity):
             "camera", name=WRIST_CAMERA, pos=cfg.camera_pos_m, fovy=cfg.camera_render_fovy_deg,
             xyaxes=[0, -1, 0, math.sin(pitch), 0, math.cos(pitch)],
         )
-        finger_len = ee_in_gripper[0] - 0.05 + 0.02
+        finger_len = EE_IN_GRIPPER_X_M + FINGERTIP_BEYOND_EE_M - FINGER_ROOT_X_M
         for side, sign in (("left", 1.0), ("right", -1.0)):
-            finger = gripper.add("body", name=f"finger_{side}_link", pos=[0.05, 0, 0])
+            finger = gripper.add("body", name=f"finger_{side}_link", pos=[FINGER_ROOT_X_M, 0, 0])
             finger.add(
                 "joint", name=f"finger_{side}", type="slide", axis=[0, sign, 0],
                 range=[0.0, arx.FINGER_STROKE_M], armature=0.01, damping=2.0, actuatorgravcomp="false",

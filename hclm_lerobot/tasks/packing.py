@@ -3,7 +3,8 @@
 Nominal layout (before the global transform; A = robot1, B = robot2), metres:
 
 * A at (0, 0) facing +x; table A at (0.95, 0) with the container on it, its handle (a vertical
-  bar 0.11 m from the container's centre) towards A;
+  bar 0.11 m from the container's centre) towards A; A grasps it ``HANDLE_GRASP_DEPTH_M`` behind
+  the EE site (3 cm inside the fingertips, which then stop 9 mm short of the container's wall);
 * B at (0, 2.0) facing +x; table B at (0.95, 2.0) with the bottle 0.2 m before its centre;
 * A lifts the container by its handle and holds it at P = (0.5, 1.0, 0.62) (tool +y), B picks the
   bottle, brings it over the container from the +y side (tool −y), lowers it in and lets go.
@@ -33,6 +34,13 @@ BOTTLE_GRASP_DZ = 0.055  # B holds the bottle's upper part
 APPROACH_M = 0.12
 TABLE_INSET_M = 0.2
 HOLD_POINT = np.array([0.5, 1.0, 0.62])
+# A's EE stops this far past the handle's axis [m], so the handle sits this far behind the EE site,
+# towards the finger root: a policy that closes 1-2 cm short of the demonstrated pose still has the
+# handle between the pads (with the handle at the EE site, 2 cm inside the fingertips, such closes put
+# it at the tip's edge, and the squeeze pushed it out within 15-45 s: docs/RESULTS.md §3.13). Bounded
+# by the wall: the fingertips end FINGERTIP_BEYOND_EE_M + depth past the handle's axis, the wall
+# CONTAINER_HANDLE_OFFSET_M - CONTAINER_HALF_INNER_M - CONTAINER_WALL_M = 3.9 cm.
+HANDLE_GRASP_DEPTH_M = 0.01
 RIM_CLEARANCE_M = 0.06  # bottle bottom above the rim while moving over the container
 
 
@@ -76,7 +84,7 @@ class CooperativePacking(Scenario):
             return c.pos + quat_rotate(c.quat, np.array([-off, 0.0, HANDLE_DZ]))
 
         def a_pick(back: float):
-            return lambda ctx: Pose(handle(ctx) - back * x_dir, q_pick)
+            return lambda ctx: Pose(handle(ctx) + (HANDLE_GRASP_DEPTH_M - back) * x_dir, q_pick)
 
         def b_pick(back: float, dz: float = 0.0):
             return lambda ctx: Pose(ctx.props["bottle"].pos + (BOTTLE_GRASP_DZ + dz) * z - back * x_dir, q_pick)
