@@ -36,10 +36,10 @@ CONTAINER_HANDLE_RADIUS_M = 0.012
 CONTAINER_HANDLE_HALF_HEIGHT_M = 0.045
 CONTAINER_HANDLE_OFFSET_M = 0.11  # handle axis to container centre, along -x
 # The handle's contacts (only the fingers touch it) use a 2 ms time constant (= 2 × the 1 ms physics
-# step, the stiffest MuJoCo integrates stably) and the pads' impedance, winning the mix (solmix).
-# With the default mix (≈ 12 ms) a held container crept out of a jittering grip at ≈ 1 mm/s,
-# far inside the friction cone (soft-contact creep: slip ∝ τ); with 2 ms, 0.12 mm/s
-# (docs/RESULTS.md §3.13; tests/test_contact_physics.py).
+# step, the stiffest MuJoCo integrates stably; with a longer step MuJoCo's refsafe clamps τ to 2 dt)
+# and the pads' impedance, winning the mix (solmix). With the default mix (≈ 12 ms) a held container
+# crept out of a jittering grip at ≈ 1 mm/s, far inside the friction cone (soft-contact creep:
+# slip ∝ τ); with 2 ms, 0.10 mm/s (docs/RESULTS.md §3.13; tests/test_grasp_creep.py).
 CONTAINER_HANDLE_SOLREF = (0.002, 1.0)
 CONTAINER_HANDLE_SOLIMP = (0.95, 0.99, 0.001)
 CONTAINER_HANDLE_SOLMIX = 1000.0
