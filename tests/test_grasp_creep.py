@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from hclm_lerobot.sim import arena as arena_lib
 from hclm_lerobot.tasks.session import Session, SessionConfig
 
 HOLD_S = 10.0
@@ -33,12 +32,11 @@ def _jittered_hold_slip(old_mix: bool) -> float:
         m.geom_solimp[g][:3] = (0.9, 0.95, 0.001)
         m.geom_solmix[g] = 1.0
     s.reset(3)
-    container, gripper = m.body("container").id, s.scene.robots[0].gripper_body
-    handle_local = np.array([-arena_lib.CONTAINER_HANDLE_OFFSET_M, 0.0, 0.01])
+    handle, gripper = m.geom("container_handle").id, s.scene.robots[0].gripper_body
 
     def handle_in_gripper() -> np.ndarray:
         R, p = d.xmat[gripper].reshape(3, 3), d.xpos[gripper]
-        return R.T @ (d.xpos[container] + d.xmat[container].reshape(3, 3) @ handle_local - p)
+        return R.T @ (d.geom_xpos[handle] - p)
 
     while s.expert.segment.name != "B_over":  # A holds the container at P
         act = s.expert_action()

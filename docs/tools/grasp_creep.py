@@ -36,7 +36,6 @@ def main() -> None:
     p.add_argument("--old-handle", action="store_true")
     args = p.parse_args()
 
-    from hclm_lerobot.sim import arena as arena_lib
     from hclm_lerobot.tasks.session import Session, SessionConfig
 
     s = Session(SessionConfig(task="packing", orientation="nominal", seed=args.seed, locomotion=args.locomotion, render_cameras=False))
@@ -59,12 +58,11 @@ def main() -> None:
         m.geom_solref[g], m.geom_solmix[g] = (0.02, 1.0), 1.0
         m.geom_solimp[g][:3] = (0.9, 0.95, 0.001)
     s.reset(args.seed)
-    container, gripper = m.body("container").id, s.scene.robots[0].gripper_body
-    handle_local = np.array([-arena_lib.CONTAINER_HANDLE_OFFSET_M, 0.0, 0.01])
+    handle, gripper = m.geom("container_handle").id, s.scene.robots[0].gripper_body
 
     def handle_in_gripper() -> np.ndarray:
         R, pg = d.xmat[gripper].reshape(3, 3), d.xpos[gripper]
-        return R.T @ (d.xpos[container] + d.xmat[container].reshape(3, 3) @ handle_local - pg)
+        return R.T @ (d.geom_xpos[handle] - pg)
 
     while s.expert.segment.name != "B_over":
         act = s.expert_action()

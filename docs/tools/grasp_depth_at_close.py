@@ -33,21 +33,18 @@ def main() -> None:
     args = p.parse_args()
 
     from hclm_lerobot.envs.rollout import AsyncChunkPolicy, ExpertController
-    from hclm_lerobot.sim import arena as arena_lib
     from hclm_lerobot.tasks.session import Session, SessionConfig
 
     seeds = _seeds(args.seeds)
     controller = ExpertController() if args.policy == "expert" else AsyncChunkPolicy(args.policy)
     s = Session(SessionConfig(task="packing", orientation=args.orientation, seed=seeds[0], locomotion="legged", render_cameras=False))
     m, d = s.scene.model, s.scene.data
-    container = m.body("container").id
-    handle_in_container = np.array([-arena_lib.CONTAINER_HANDLE_OFFSET_M, 0.0, 0.01])
+    handle, gripper = m.geom("container_handle").id, s.scene.robots[0].gripper_body
     rows = []
     try:
         for seed in seeds:
             s.reset(seed)
             controller.begin(s, seed)
-            gripper = s.scene.robots[0].gripper_body
             step, t_close, rel = 0, None, None
             while not s.outcome.done:
                 targets = controller.act(s, step, s.observe(render=False))
@@ -55,8 +52,7 @@ def main() -> None:
                 step += 1
                 if t_close is None and targets.gripper[0] > 0.5:
                     R, pg = d.xmat[gripper].reshape(3, 3), d.xpos[gripper]
-                    handle = d.xpos[container] + d.xmat[container].reshape(3, 3) @ handle_in_container
-                    t_close, rel = s.time_s, R.T @ (handle - pg)
+                    t_close, rel = s.time_s, R.T @ (d.geom_xpos[handle] - pg)
                 if t_close is not None and s.time_s > t_close + 1.0:
                     break
             row = {"seed": seed, "t_close_s": None if t_close is None else round(t_close, 2),

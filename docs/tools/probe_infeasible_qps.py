@@ -55,12 +55,13 @@ def dump(eval_args: list[str], out: Path) -> int:
     return rc
 
 
-def _explain_barrier_row(p, r: int, tick_dt_s: float = 0.01, gamma_qp: float = 0.05,
-                         gamma_mpc: float = 0.3, mpc_dt_s: float = 0.1) -> None:
+def _explain_barrier_row(p, r: int, cfg) -> None:
     """For a DCBF row ``2Δt dᵀv_xy >= −γ h`` (nonzero only on v_x, v_y; WholeBodyController._qp_barriers):
     the barrier value h [m²], the outward speed it demands, ``−γ h / (2Δt‖d‖)`` [m/s], the most the base
     band allows along ``d̂``, the band centre's (the filtered MPC reference) and what the MPC's own DCBF
-    would demand, ``−γ_mpc h / (2 dt_mpc ‖d‖)`` (defaults: WBCConfig / MPCConfig)."""
+    would demand, ``−γ_mpc h / (2 dt_mpc ‖d‖)`` (rates and steps from ``cfg``, the run's WBCConfig)."""
+    tick_dt_s, gamma_qp = cfg.tick_dt_s, cfg.qp_dcbf_gamma_per_tick
+    gamma_mpc, mpc_dt_s = cfg.mpc.gamma, cfg.mpc.dt_s
     row = p.C[r]
     if np.any(row[2:] != 0) or not np.any(row[:2] != 0):
         return
@@ -76,7 +77,10 @@ def _explain_barrier_row(p, r: int, tick_dt_s: float = 0.01, gamma_qp: float = 0
 
 
 def analyse(out: Path) -> None:
+    from hclm_lerobot.wbc.controller import WBCConfig
     from hclm_lerobot.wbc.qp import QPProblem
+
+    cfg = WBCConfig()  # hclm-eval's controller: no option of it changes these rates
 
     files = sorted(glob.glob(str(out / "*.pkl")))
     infeasible = 0
@@ -95,7 +99,7 @@ def analyse(out: Path) -> None:
                     axes.append(a)
             print(f"{Path(fn).stem}: infeasible; removing row {rows} or freeing box axis {axes} makes it feasible")
             for r in rows:
-                _explain_barrier_row(p, r)
+                _explain_barrier_row(p, r, cfg)
     print(f"{infeasible} of {len(files)} saved problems infeasible (HiGHS)")
 
 
