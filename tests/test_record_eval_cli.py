@@ -249,7 +249,7 @@ def test_eval_trial_details_show_the_experts_two_holding_grasps(capsys):
 
 
 def test_chunk_blend_must_fit_in_the_chunk(checkpoint):
-    from hclm_lerobot.envs.rollout import AsyncChunkPolicy
+    from hclm_lerobot.rollout.evaluation import AsyncChunkPolicy
     from hclm_lerobot.errors import ConfigError
 
     for k in (-1, 8):  # horizon 16 - 2 observation steps + 1 = 15 actions: 8 executed + at most 7
@@ -260,7 +260,7 @@ def test_chunk_blend_must_fit_in_the_chunk(checkpoint):
 def test_blend_chunks_cross_fades_from_the_previous_chunk():
     """Against the formula written out per element: a = (1 - w) a_prev + w a_new, w = (m + 1) / (K + 1)."""
     from hclm_lerobot.datasets.schema import GRIPPER_INDICES, POS_SLICES, QUAT_SLICES
-    from hclm_lerobot.envs.rollout import blend_chunks
+    from hclm_lerobot.rollout.evaluation import blend_chunks
 
     rng = np.random.default_rng(0)
 
@@ -300,7 +300,7 @@ def test_blend_chunks_cross_fades_from_the_previous_chunk():
 
 
 def test_failure_modes_count_failed_trials_only():
-    from hclm_lerobot.envs.rollout import TrialResult
+    from hclm_lerobot.rollout.evaluation import TrialResult
 
     def trial(success, closes=(), shift=None, still=0.0, lost=None):
         ev = {"closes": [{"t_s": 1.0, "robot": r, "holding": h, "dz_m": 0.0, "lost_t_s": lost if h else None}
@@ -321,7 +321,7 @@ def test_failure_modes_count_failed_trials_only():
 def test_trial_events_flag_an_empty_close_a_knocked_prop_and_a_stall():
     from types import SimpleNamespace
 
-    from hclm_lerobot.envs.rollout import CLOSE_CHECK_S, TrialEvents
+    from hclm_lerobot.rollout.evaluation import CLOSE_CHECK_S, TrialEvents
 
     dt = 0.05
     ev = TrialEvents(n_props=1, dt_s=dt)

@@ -1,9 +1,9 @@
-"""LeRobot env plugin ``hclm`` and closed-loop rollouts.
+"""LeRobot env plugin ``hclm``.
 
 Importing this package registers env type ``hclm`` (``lerobot-eval --env.type=hclm`` with
 ``--env.discover_packages_path=hclm_lerobot``). Cheap and free of side effects: the simulation is
-built when an env is made. ``rollout`` (expert / async policy trials for ``hclm-eval``) is imported
-where it is used.
+built when an env is made. The seeded expert / policy trials of ``hclm-eval`` are
+:mod:`hclm_lerobot.rollout.evaluation`.
 """
 
 from .config_hclm_env import HCLMEnvConfig

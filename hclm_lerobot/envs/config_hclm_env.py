@@ -39,9 +39,9 @@ class HCLMEnvConfig(EnvConfig):
     closed_chain: str = "compliant"  # WBCConfig.with_closed_chain preset: "compliant" | "stiff"
 
     def __post_init__(self) -> None:
-        from hclm_lerobot.robots.config_hclm_dual_sim import policy_rate_hz
         from hclm_lerobot.tasks.registry import make_scenario
-        from hclm_lerobot.tasks.session import SessionConfig
+        from hclm_lerobot.tasks.session import SessionConfig, policy_rate_hz
+        from hclm_lerobot.wbc.controller import WBCConfig
 
         if self.task is None:
             raise ConfigError("--env.task is required (e.g. handover_kitchen).")
@@ -58,8 +58,6 @@ class HCLMEnvConfig(EnvConfig):
             camera_height=self.camera_height,
             camera_width=self.camera_width,
         )  # validates the names and the camera size
-        from hclm_lerobot.wbc.controller import WBCConfig
-
         WBCConfig().with_closed_chain(self.closed_chain)  # validates the preset name
         env_dim = make_scenario(self.task).env_state_dim
         if not self.features:

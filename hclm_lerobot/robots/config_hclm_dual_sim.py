@@ -44,6 +44,8 @@ class HCLMDualSimConfig(RobotConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        from hclm_lerobot.tasks.session import policy_rate_hz  # the simulation stack: imported when configured
+
         self.frame = Frame.parse(self.frame).name  # "BW" | "W"; ConfigError otherwise
         rate_hz = policy_rate_hz()
         if self.fps != rate_hz:
@@ -71,9 +73,3 @@ class HCLMDualSimConfig(RobotConfig):
             wbc=WBCConfig().with_closed_chain(self.closed_chain),
         )
 
-
-def policy_rate_hz() -> int:
-    """The policy/dataset rate [Hz]: one action per whole-body-controller waypoint period."""
-    from hclm_lerobot.wbc.controller import WBCConfig
-
-    return round(1.0 / WBCConfig().waypoint_dt_s)

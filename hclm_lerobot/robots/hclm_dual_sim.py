@@ -19,15 +19,14 @@ watches for that record (a logging filter installed by ``connect`` and removed b
 and starts episode ``k`` with seed ``config.seed + k``: dataset episode k is sim episode k, and a
 re-recorded episode replays the same seed. What the reset period runs is not recorded.
 
-Process-level registry: a connected robot registers itself so that the ``hclm_expert``
-teleoperator can find its session (:func:`connected_robot`).
+Process-level registry: a connected robot registers itself in :mod:`hclm_lerobot.tasks.connected`
+so that the ``hclm_expert`` teleoperator can play its expert (:func:`connected_robot`).
 """
 
 from __future__ import annotations
 
 import logging
 import re
-import threading
 from collections.abc import Mapping
 from functools import cached_property
 from typing import Any, NamedTuple
@@ -40,6 +39,7 @@ from lerobot.utils.errors import DeviceAlreadyConnectedError, DeviceNotConnected
 from hclm_lerobot.datasets.policy_frame import CAMERA_NAMES, PolicyFrame
 from hclm_lerobot.datasets.schema import ACTION_NAMES, STATE_DIM, STATE_NAMES
 from hclm_lerobot.errors import ActionError
+from hclm_lerobot.tasks import connected
 
 from .config_hclm_dual_sim import HCLMDualSimConfig
 
@@ -65,32 +65,13 @@ class RobotExtras(NamedTuple):
     episode_seed: int
 
 
-# -- registry of connected robots (for the hclm_expert teleoperator) ------------------------------
-_REGISTRY_LOCK = threading.Lock()
-_CONNECTED: list["HCLMDualSim"] = []  # in connection order
-
-
 def connected_robot(robot_id: str | None = None) -> "HCLMDualSim":
     """The connected ``hclm_dual_sim`` robot with ``robot_id``, or the most recently connected one (None).
 
     Raises:
         DeviceNotConnectedError: no such robot is connected.
     """
-    with _REGISTRY_LOCK:
-        robots = list(_CONNECTED)
-    if robot_id is None:
-        if not robots:
-            raise DeviceNotConnectedError(
-                "No hclm_dual_sim robot is connected in this process; connect the robot before asking the "
-                "hclm_expert teleoperator for an action."
-            )
-        return robots[-1]
-    for robot in reversed(robots):
-        if robot.id == robot_id:
-            return robot
-    raise DeviceNotConnectedError(
-        f"No connected hclm_dual_sim robot has id {robot_id!r}; connected: {[r.id for r in robots]}."
-    )
+    return connected.connected(robot_id)
 
 
 class _RecordAnnouncementFilter(logging.Filter):
@@ -150,7 +131,7 @@ class HCLMDualSim(Robot):
         """Build the scene and the controller, and start episode 0 (seed ``config.seed``)."""
         if self.is_connected:
             raise DeviceAlreadyConnectedError(f"{self} is already connected; call disconnect() first.")
-        from hclm_lerobot.tasks.session import Session
+        from hclm_lerobot.tasks.session import Session  # builds the simulation: imported on connect only
 
         self._session = Session(self.config.session_config())
         self.reset_episode(self.config.seed)
@@ -158,8 +139,7 @@ class HCLMDualSim(Robot):
         if self.config.reset_on_record_announcement:
             self._announcement_filter = _RecordAnnouncementFilter(self._on_record_announcement)
             logging.getLogger().addFilter(self._announcement_filter)
-        with _REGISTRY_LOCK:
-            _CONNECTED.append(self)
+        connected.register(self)
 
     def calibrate(self) -> None:
         """Nothing to calibrate in simulation."""
@@ -170,9 +150,7 @@ class HCLMDualSim(Robot):
     def disconnect(self) -> None:
         if not self.is_connected:
             raise DeviceNotConnectedError(f"{self} is not connected.")
-        with _REGISTRY_LOCK:
-            if self in _CONNECTED:
-                _CONNECTED.remove(self)
+        connected.unregister(self)
         if self._announcement_filter is not None:
             logging.getLogger().removeFilter(self._announcement_filter)
             self._announcement_filter = None

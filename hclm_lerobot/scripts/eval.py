@@ -107,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from tqdm import tqdm
 
-    from hclm_lerobot.envs.rollout import AsyncChunkPolicy, ExpertController, latency_steps, run_trial
+    from hclm_lerobot.rollout.evaluation import AsyncChunkPolicy, ExpertController, latency_steps, run_trial
     from hclm_lerobot.tasks.session import Session, SessionConfig
     from hclm_lerobot.wbc.controller import WBCConfig
 

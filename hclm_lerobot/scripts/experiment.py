@@ -13,7 +13,7 @@
   (handover exchange, carrying), with and without cooperative admittance: internal force norm
   over time (PNG) and peaks.
 * ``latency``: one trained policy evaluated with simulated inference latencies (asynchronous
-  chunks, :mod:`hclm_lerobot.envs.rollout`): success rate against latency (PNG) and the largest
+  chunks, :mod:`hclm_lerobot.rollout.evaluation`): success rate against latency (PNG) and the largest
   latency before success drops.
 * ``table1``: W vs BW policies trained from the same expert dataset, evaluated under nominal and
   arbitrary orientations (the paper's Table I layout).
@@ -496,7 +496,7 @@ def open_loop_errors(
     from lerobot.datasets.factory import resolve_delta_timestamps
 
     from hclm_lerobot.datasets.schema import GRIPPER_INDICES, POS_SLICES
-    from hclm_lerobot.envs.rollout import AsyncChunkPolicy
+    from hclm_lerobot.rollout.evaluation import AsyncChunkPolicy
 
     controller = AsyncChunkPolicy(policy_path, num_action_samples=samples)
     cfg, model = controller.config, controller.policy.sampling_model

@@ -52,7 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    from hclm_lerobot.datasets.recorder import Recorder, RecorderConfig
+    from hclm_lerobot.rollout.recorder import Recorder, RecorderConfig
 
     try:
         cfg = RecorderConfig(

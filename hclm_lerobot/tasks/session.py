@@ -45,6 +45,11 @@ POLICY_SUCCESS_HOLD_S = 1.0  # a non-expert episode succeeds once the success te
 DEMO_NOISE_STREAM = 0xDA27  # second seed word of the demonstration-noise generator
 
 
+def policy_rate_hz() -> int:
+    """The policy/dataset rate [Hz]: one action per whole-body-controller waypoint period."""
+    return round(1.0 / WBCConfig().waypoint_dt_s)
+
+
 def ou_step(n: np.ndarray, eps: np.ndarray, sigma: float, dt_s: float, tau_s: float) -> np.ndarray:
     """One step of the demonstration-noise process, rows = robots:
 

@@ -5,8 +5,8 @@ gripper commands, the 16 names of ``datasets.schema.ACTION_NAMES``) in the robot
 advances the expert. In ``lerobot-record`` the default (identity) processors hand it unchanged to
 ``robot.send_action``, and the dataset stores it as ``action``.
 
-The teleoperator holds no simulation of its own: it reads the robot's session through the
-process-level registry of connected robots (:func:`hclm_lerobot.robots.connected_robot`).
+The teleoperator holds no simulation of its own: it finds its robot in the process-level registry
+of connected robots (:mod:`hclm_lerobot.tasks.connected`), without importing the robot plugin.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from lerobot.teleoperators.teleoperator import Teleoperator
 from lerobot.utils.errors import DeviceAlreadyConnectedError, DeviceNotConnectedError
 
 from hclm_lerobot.datasets.schema import ACTION_NAMES
-from hclm_lerobot.robots.hclm_dual_sim import HCLMDualSim, connected_robot
+from hclm_lerobot.tasks.connected import ExpertSource, connected
 
 from .config_hclm_expert import HCLMExpertConfig
 
@@ -63,9 +63,9 @@ class HCLMExpert(Teleoperator):
         """Nothing to configure."""
 
     @property
-    def robot(self) -> HCLMDualSim:
+    def robot(self) -> ExpertSource:
         """The robot whose expert this plays (looked up now; see :class:`HCLMExpertConfig`)."""
-        return connected_robot(self.config.robot_id)
+        return connected(self.config.robot_id)
 
     def get_action(self) -> dict[str, float]:
         """The expert's next waypoint in the robot's frame (16 finite floats)."""

@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
+from lerobot.datasets import LeRobotDataset
 from tqdm import tqdm
 
 from hclm_lerobot.datasets.policy_frame import CAMERA_NAMES, POSE_DIM, pack_state, unpack_state
@@ -52,6 +53,9 @@ from hclm_lerobot.datasets.schema import (
 )
 from hclm_lerobot.errors import ConfigError, DatasetError, SimulationError
 from hclm_lerobot.geometry import CanonicalFrame, LowPassConfig, lowpass_pose_trajectory, quat_sign_continuous
+from hclm_lerobot.robots import HCLMDualSim, HCLMDualSimConfig
+from hclm_lerobot.tasks.session import policy_rate_hz
+from hclm_lerobot.teleoperators import HCLMExpert, HCLMExpertConfig
 
 __all__ = [
     "LOWPASS_CUTOFF_HZ",
@@ -117,8 +121,6 @@ class RecorderConfig:
         self.robot_config()  # validates task, orientation, locomotion
 
     def robot_config(self):
-        from hclm_lerobot.robots.config_hclm_dual_sim import HCLMDualSimConfig
-
         return HCLMDualSimConfig(
             id="hclm_record",
             task=self.task,
@@ -354,13 +356,6 @@ class Recorder:
         ``finalize()`` runs whatever happens; ``push_to_hub()`` only after a complete recording with
         at least one frame. A KeyboardInterrupt is re-raised after finalising.
         """
-        from lerobot.datasets import LeRobotDataset
-
-        from hclm_lerobot.robots.config_hclm_dual_sim import policy_rate_hz
-        from hclm_lerobot.robots.hclm_dual_sim import HCLMDualSim
-        from hclm_lerobot.teleoperators.config_hclm_expert import HCLMExpertConfig
-        from hclm_lerobot.teleoperators.hclm_expert import HCLMExpert
-
         cfg, summary = self.cfg, self.summary
         fps = summary.fps = policy_rate_hz()
         lowpass = cfg.lowpass(fps)

@@ -36,10 +36,15 @@ from pathlib import Path
 from typing import Protocol
 
 import numpy as np
+import torch
+from lerobot.configs import PreTrainedConfig
+from lerobot.policies import make_pre_post_processors
 
 from hclm_lerobot.datasets.policy_frame import PolicyFrame, WorldTargets
 from hclm_lerobot.datasets.schema import IMAGE_KEYS, OBS_ENV_STATE, OBS_STATE, POS_SLICES, QUAT_SLICES, STATE_DIM
 from hclm_lerobot.errors import ConfigError, SimulationError
+from hclm_lerobot.policies.hclm_diffusion import HCLMDiffusionConfig  # registers hclm_diffusion and its processor steps
+from hclm_lerobot.policies.hclm_diffusion.modeling_hclm_diffusion import HCLMDiffusionPolicy
 
 __all__ = [
     "AsyncChunkPolicy",
@@ -174,14 +179,6 @@ class AsyncChunkPolicy:
         num_action_samples: int | None = None,
         action_sample_reduction: str | None = None,
     ) -> None:
-        import torch
-
-        import hclm_lerobot.policies  # noqa: F401  (registers hclm_diffusion and its processor steps)
-        from lerobot.policies import make_pre_post_processors
-        from hclm_lerobot.policies.hclm_diffusion.configuration_hclm_diffusion import HCLMDiffusionConfig
-        from hclm_lerobot.policies.hclm_diffusion.modeling_hclm_diffusion import HCLMDiffusionPolicy
-        from lerobot.configs import PreTrainedConfig
-
         self.path = resolve_checkpoint(path)
         config = PreTrainedConfig.from_pretrained(self.path)
         if not isinstance(config, HCLMDiffusionConfig):
@@ -229,7 +226,6 @@ class AsyncChunkPolicy:
         self.latency_ms = float(latency_ms)
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="hclm-inference")
         self.stats = _Stats()
-        self._torch = torch
 
     # -- episode ----------------------------------------------------------------------------------
     def begin(self, session, seed: int) -> None:
@@ -245,7 +241,7 @@ class AsyncChunkPolicy:
         self._future: Future | None = None
         self._chunk: tuple[int, np.ndarray] | None = None  # (request step, (n, 16) actions in policy frame)
         self._prev_tail: tuple[int, np.ndarray] | None = None  # the last chunk in full, for blending
-        self._generator = self._torch.Generator().manual_seed(int(seed))
+        self._generator = torch.Generator().manual_seed(int(seed))
 
     def _frame_obs(self, obs) -> dict[str, np.ndarray]:
         out = {OBS_STATE: self.frame.state(obs.ee_pos, obs.ee_quat, obs.gripper).astype(np.float32)}
@@ -258,7 +254,6 @@ class AsyncChunkPolicy:
 
     def _infer(self, window: list[dict[str, np.ndarray]], noise) -> tuple[np.ndarray, float]:
         """(runs in the inference thread) -> actions (n_action_steps, 16) in the policy frame, compute [ms]."""
-        torch = self._torch
         t0 = time.perf_counter()
         # The history axis stands in for the batch axis through the per-frame preprocessor.
         batch = {k: torch.from_numpy(np.stack([w[k] for w in window])) for k in window[0]}
@@ -281,7 +276,7 @@ class AsyncChunkPolicy:
         if sched.arrives(step):
             self._take_chunk()
         if sched.should_request(step):
-            noise = self._torch.randn(
+            noise = torch.randn(
                 (self.config.num_action_samples, self.config.horizon, STATE_DIM), generator=self._generator
             )
             self._future = self._executor.submit(self._infer, list(self._window), noise)
