@@ -10,14 +10,8 @@ from scipy.spatial.transform import Rotation
 
 from hclm_lerobot.errors import ConfigError, GeometryError
 from hclm_lerobot.sim.arx5_params import MOUNT_POS_M, Q_LOWER, Q_NOMINAL, Q_UPPER, arm_fk
-from hclm_lerobot.wbc.mpc import (
-    Barriers,
-    BoxObstacle,
-    CircleObstacle,
-    KinematicMPC,
-    MPCConfig,
-    barrier_values,
-)
+from hclm_lerobot.wbc.barriers import Barriers, BoxObstacle, CircleObstacle, barrier_values
+from hclm_lerobot.wbc.mpc import KinematicMPC, MPCConfig
 
 CFG = MPCConfig()
 N = CFG.horizon

@@ -8,7 +8,7 @@ import pytest
 from hclm_lerobot.errors import ConfigError
 from hclm_lerobot.tasks.session import Session, SessionConfig
 from hclm_lerobot.wbc.controller import WBCConfig
-from hclm_lerobot.wbc.mpc import CircleObstacle
+from hclm_lerobot.wbc.barriers import CircleObstacle
 
 
 def _run_inside_an_obstacle(fallback: str, steps: int = 6):

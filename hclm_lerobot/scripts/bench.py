@@ -5,7 +5,7 @@ stdout line):
 
 * **wbc**: both robots in legged mode walk forward while their arms move, driven through the
   100 Hz :class:`~hclm_lerobot.wbc.controller.WholeBodyController` (MPC every
-  ``mpc_period_ticks``, horizon ``N``, partner + two :class:`~hclm_lerobot.wbc.mpc.CircleObstacle`
+  ``mpc_period_ticks``, horizon ``N``, partner + two :class:`~hclm_lerobot.wbc.barriers.CircleObstacle`
   beside the path) for ``--seconds`` of simulated time, no rendering. Gives
 
   - ``wbc_tick_ms``: the reactive layer of one tick, both robots (kinematics + admittance + QP +
@@ -104,7 +104,7 @@ def bench_wbc(sim_seconds: float) -> dict:
     from hclm_lerobot.sim.scene import DualRobotScene
     from hclm_lerobot.wbc.controller import WBCConfig, WholeBodyController
     from hclm_lerobot.wbc.locomotion import LocomotionConfig
-    from hclm_lerobot.wbc.mpc import CircleObstacle
+    from hclm_lerobot.wbc.barriers import CircleObstacle
 
     scene = DualRobotScene()
     scene.reset(ROBOT_START)

@@ -14,7 +14,7 @@ import numpy as np
 
 from hclm_lerobot.errors import ConfigError
 from hclm_lerobot.geometry import quat_rotate
-from hclm_lerobot.wbc.mpc import CircleObstacle
+from hclm_lerobot.wbc.barriers import CircleObstacle
 
 
 @dataclass(frozen=True)

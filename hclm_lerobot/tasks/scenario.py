@@ -11,7 +11,7 @@ from hclm_lerobot.geometry import quat_from_yaw, quat_rotate
 from hclm_lerobot.sim import arena as arena_lib
 from hclm_lerobot.sim.scene import DualRobotScene
 from hclm_lerobot.tasks.base import ExpertContext, Layout, Orientation, Outcome, Pose, ScriptedExpert
-from hclm_lerobot.wbc.mpc import CircleObstacle
+from hclm_lerobot.wbc.barriers import CircleObstacle
 
 # A (round) table seen from above by the MPC and the QP barrier.
 TABLE_KEEP_OUT_RADIUS_M = arena_lib.TABLE_RADIUS_M

@@ -54,13 +54,15 @@ from hclm_lerobot.sim.scene import DualRobotScene
 from hclm_lerobot.wbc.admittance import AdmittanceConfig, CooperativeAdmittance, gravity_compensated_wrench
 from hclm_lerobot.wbc.kinematics import RobotKinematics
 from hclm_lerobot.wbc.locomotion import LocomotionConfig, LocomotionMode, make_locomotion
-from hclm_lerobot.wbc.mpc import BoxObstacle, CircleObstacle, KinematicMPC, MPCConfig, Obstacle
+from hclm_lerobot.wbc.barriers import Obstacle, keep_out_circle
+from hclm_lerobot.wbc.mpc import KinematicMPC, MPCConfig
 from hclm_lerobot.wbc.qp import (
     Bounds,
     Constraint,
     Task,
     VelocityQP,
     VelocityQPConfig,
+    barrier_constraint,
     base_velocity_task,
     build_qp,
     heading_velocity_constraint,
@@ -70,7 +72,6 @@ from hclm_lerobot.wbc.qp import (
 
 N_ROBOTS = 2
 UNCONTROLLED_BASE_AXES = (2, 3, 4)  # v_z, ω_x, ω_y: held by the legs, not commanded
-_QP_BIG = 1e9
 QP_FALLBACKS: tuple[str, ...] = ("hold", "relax")  # WBCConfig.qp_fallback
 # Closed-chain settings (arm servo scales while both grippers hold the shared object, and the
 # cooperative admittance): "compliant" is the default since session 10; "stiff" is the controller
@@ -494,30 +495,15 @@ class WholeBodyController:
         """(centre (2,), radius [m]) circles this robot's base must stay out of."""
         m = self._barrier_cfg
         rho = m.robot_radius_m + m.margin_m
-        circles = [(base[1 - i][0][:2], m.partner_radius_m + rho)]
-        for ob in self.obstacles:
-            if isinstance(ob, CircleObstacle):
-                circles.append((np.asarray(ob.center_xy_m, dtype=float), float(ob.radius_m) + rho))
-            elif isinstance(ob, BoxObstacle):
-                half = np.asarray(ob.half_extents_m, dtype=float)
-                circles.append((np.asarray(ob.center_xy_m, dtype=float), float(np.linalg.norm(half)) + rho))
-        return circles
+        return [(base[1 - i][0][:2], m.partner_radius_m + rho), *(keep_out_circle(ob, rho) for ob in self.obstacles)]
 
     def _qp_barriers(self, i: int, base) -> list[Constraint]:
         """DCBF over one tick: ``∇hᵀ v_xy Δt >= −γ h`` for ``h = ‖p − c‖² − r²`` (circles).
 
         Boxes use their circumscribed circle here (conservative); the MPC uses the superellipse.
         """
-        p = base[i][0][:2]
-        rows = []
-        for c, r in self._barrier_list(i, base):
-            d = p - c
-            h = float(d @ d - r * r)
-            C = np.zeros((1, 12))
-            C[0, :2] = 2.0 * d * self.config.tick_dt_s
-            lower = -self.config.qp_dcbf_gamma_per_tick * h
-            rows.append(Constraint(C, np.array([min(lower, _QP_BIG)]), np.array([_QP_BIG])))
-        return rows
+        cfg = self.config
+        return [barrier_constraint(base[i][0][:2], self._barrier_list(i, base), cfg.tick_dt_s, cfg.qp_dcbf_gamma_per_tick)]
 
     def wrist_wrench_world(self, i: int) -> np.ndarray:
         """Gravity-compensated wrench (6,) the held object exerts on gripper ``i`` (world, about the F/T site).

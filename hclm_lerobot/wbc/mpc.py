@@ -24,19 +24,11 @@ first one, the applied one, alone in its block); costs and barriers are still ev
 stage. Heading-frame speed rows use the yaw at the start of each block; the joint-position
 rows sit at block ends (``q`` is linear inside a block, so this is exact).
 
-Barriers act on the planar base position ``p = p_b,xy`` (ρ = ``robot_radius_m + margin_m``):
-
-* partner base (a circle per stage from ``partner_traj``):
-  ``h = ‖p − c_k‖² − (r_robot + r_partner + margin)²``;
-* :class:`CircleObstacle` (a vertical cylinder, or a sphere seen from above, conservatively):
-  ``h = ‖p − c‖² − (r + ρ)²``;
-* :class:`BoxObstacle` (axis-aligned in the plane, half extents ``a``), a smooth superellipse
-  that contains the box inflated by ρ: with ``s = (a + ρ) · 2^{1/P}`` and ``d = (p − c) / s``
-  (element-wise), ``h = s_x s_y (‖d‖_P² − 1)``, ``P = box_norm_order`` (even, default 4). The
-  P-norm ball through the corners of the rectangle ``|p − c| <= a + ρ`` contains it (at the
-  price of ``(2^{1/P} − 1)(a + ρ)`` extra clearance on the faces).
-
-Every ``h`` is convex in ``p``, which the scheme below relies on.
+Barriers act on the planar base position ``p = p_b,xy``: the partner's base (a circle per stage
+from ``partner_traj``), :class:`~hclm_lerobot.wbc.barriers.CircleObstacle` and
+:class:`~hclm_lerobot.wbc.barriers.BoxObstacle` (a superellipse around the inflated box); the
+functions ``h`` and their convexity, which the scheme below relies on, are in
+:mod:`hclm_lerobot.wbc.barriers`.
 
 Solution scheme: **real-time iteration (RTI)**, one Gauss–Newton SQP iteration per tick, in the
 condensed form (the blocked inputs are the only unknowns, ``12 n_blocks``). Each tick
@@ -54,9 +46,8 @@ condensed form (the blocked inputs are the only unknowns, ``12 n_blocks``). Each
    DAQP, a dual active-set solver, through CasADi's ``conic`` interface (built once, evaluated
    through bound buffers), and ``U = T(V̄ + δ)``; ``u0 = U[0]`` is the output.
 
-Measured on the project's 2-core machine (``python -m hclm_lerobot.wbc._time_mpc``), DAQP was
-2–3× faster than proxsuite on this QP while the base speeds and joint rates saturate, and
-exact; proxsuite remains the solver of the reactive QP (:mod:`hclm_lerobot.wbc.qp`).
+DAQP is 2–3× faster than proxsuite on this QP while the base speeds and joint rates saturate,
+and exact; proxsuite remains the solver of the reactive QP (:mod:`hclm_lerobot.wbc.qp`).
 
 Safety of the applied input: ``x_0`` is known, so ``h(x_0)`` is exact, and because ``h`` is
 convex its linearisation is a lower bound, ``h(x_1) >= h(p̄_1) + ∇h(p̄_1)ᵀ(p_1 − p̄_1)``. The
@@ -86,6 +77,7 @@ import numpy as np
 
 from hclm_lerobot.errors import ConfigError, GeometryError
 from hclm_lerobot.sim.arx5_params import N_ARM, Q_NOMINAL
+from hclm_lerobot.wbc.barriers import Barriers, BoxObstacle, CircleObstacle, Obstacle, barrier_values
 from hclm_lerobot.wbc.casadi_model import N_V, ee_pose_casadi
 from hclm_lerobot.wbc.qp import VelocityLimits
 
@@ -99,23 +91,6 @@ _DEFAULT_BLOCK_PATTERN = (1, 1, 2, 3)  # then blocks of 3 stages; N = 10 gives (
 # DAQP exit flags (daqp/include/constants.h)
 _DAQP_EXIT = {1: "OPTIMAL", 2: "SOFT_OPTIMAL", -1: "INFEASIBLE", -2: "CYCLING", -3: "UNBOUNDED",
               -4: "ITERLIMIT", -5: "NONCONVEX", -6: "OVERDETERMINED_INITIAL"}
-
-
-class CircleObstacle(NamedTuple):
-    """A vertical cylinder (or a sphere, seen from above) at ``center_xy_m`` (2,) [m] with ``radius_m``."""
-
-    center_xy_m: tuple[float, float] | np.ndarray
-    radius_m: float
-
-
-class BoxObstacle(NamedTuple):
-    """An axis-aligned box in the plane: centre (2,) [m] and half extents (2,) [m]."""
-
-    center_xy_m: tuple[float, float] | np.ndarray
-    half_extents_m: tuple[float, float] | np.ndarray
-
-
-Obstacle = CircleObstacle | BoxObstacle
 
 
 class MPCResult(NamedTuple):
@@ -151,15 +126,6 @@ class MPCProblem(NamedTuple):
     u: np.ndarray  # (m,)
     lb: np.ndarray  # (nv,)
     ub: np.ndarray  # (nv,)
-
-
-class Barriers(NamedTuple):
-    """Barrier slots of one solve (slot 0 = partner, then obstacles; unused slots inactive)."""
-
-    active: np.ndarray  # (n_slot,) bool
-    is_box: np.ndarray  # (n_slot,) bool
-    centers: np.ndarray  # (N+1, n_slot, 2) [m], per stage
-    scale: np.ndarray  # (n_slot, 2) [m]: circle radius in [:, 0]; box superellipse semi-axes s
 
 
 class Linearisation(NamedTuple):
@@ -317,31 +283,6 @@ def _as_array(name: str, value: object, shape: tuple[int, ...]) -> np.ndarray:
     if not np.all(np.isfinite(arr)):
         raise GeometryError(f"{name} contains non-finite values")
     return arr
-
-
-def barrier_values(p_xy: np.ndarray, barriers: Barriers, norm_order: int) -> tuple[np.ndarray, np.ndarray]:
-    """``h`` (n, n_slot) [m²] and ``∇h`` (n, n_slot, 2) [m] at planar positions ``p_xy`` (n, 2).
-
-    Row ``k`` uses ``barriers.centers[k]`` (``n <= N + 1``); inactive slots give ``h = +inf``,
-    ``∇h = 0``. Formulas in the module doc.
-    """
-    d = p_xy[:, None, :] - barriers.centers[: p_xy.shape[0]]  # (n, n_slot, 2)
-    radius = barriers.scale[:, 0]
-    h = np.sum(d * d, axis=-1) - radius**2
-    grad = 2.0 * d
-    if np.any(barriers.is_box):
-        b = barriers.is_box
-        s = barriers.scale[b]  # (nb, 2)
-        e = d[:, b, :] / s  # (n, nb, 2)
-        pw = np.sum(e**norm_order, axis=-1)  # Σ e_i^P
-        area = s[:, 0] * s[:, 1]
-        h[:, b] = area * (pw ** (2.0 / norm_order) - 1.0)  # s_x s_y (‖e‖_P² − 1)
-        # ∂‖e‖_P²/∂e_i = 2 e_i^{P−1} / ‖e‖_P^{P−2}, and e = d / s
-        denom = np.maximum(pw, 1e-300) ** ((norm_order - 2.0) / norm_order)
-        grad[:, b, :] = area[None, :, None] * 2.0 * e ** (norm_order - 1) / denom[..., None] / s
-    h[:, ~barriers.active] = np.inf
-    grad[:, ~barriers.active, :] = 0.0
-    return h, grad
 
 
 class KinematicMPC:

@@ -8,7 +8,7 @@ Problem (``build_qp``)::
 
     minimise_ν   ½ Σ_i w_i ‖J_i ν − e_i‖² + λ ‖ν‖²
     subject to   lb <= ν <= ub                       (box: velocity limits ∩ joint-position limits)
-                 l  <= C ν <= u                      (optional rows, e.g. heading-frame base speed)
+                 l  <= C ν <= u                      (optional rows: heading-frame base speed, barriers)
 
 which is the proxsuite form ``½ νᵀ H ν + gᵀ ν`` with::
 
@@ -36,6 +36,9 @@ they are imposed as two rows ``|Rz(ψ)ᵀ v_xy| <= (v_fwd, v_lat)`` in the headi
 box on ``v_x, v_y`` is the rectangle's circumscribed radius ``hypot(v_fwd, v_lat)``, redundant
 with the rows; pass the rows to :func:`build_qp` to get the real limit.
 
+Obstacles enter as one-tick DCBF rows on the base velocity (:func:`barrier_constraint`, the
+barriers of :mod:`hclm_lerobot.wbc.barriers`): ``2 (p − c)ᵀ v_xy Δt >= −γ h(p)`` per keep-out circle.
+
 A failed solve (status other than solved, or a non-finite ν) raises :class:`SolverError`; the
 caller (the 100 Hz controller) either holds for that tick (zero base twist, arm hold) or, with
 ``WBCConfig.qp_fallback = "relax"``, solves :meth:`VelocityQP.solve_relaxed`: the rows softened by
@@ -56,6 +59,7 @@ from scipy.linalg.lapack import dposv as _dposv
 
 from hclm_lerobot.errors import ConfigError, GeometryError, SolverError
 from hclm_lerobot.sim.arx5_params import N_ARM, Q_LOWER, Q_UPPER, QD_LIMIT
+from hclm_lerobot.wbc.barriers import circle_dcbf_rows
 from hclm_lerobot.wbc.casadi_model import N_V
 
 # Base velocity limits of the Go2 as used by the WBC (the locomotion policy's tracked range).
@@ -63,6 +67,7 @@ BASE_LINEAR_SPEED_LIMIT_M_S = (0.6, 0.4, 0.1)  # heading-frame forward, lateral;
 BASE_ANGULAR_RATE_LIMIT_RAD_S = (0.3, 0.3, 1.0)  # world roll-axis, pitch-axis, yaw rate
 # proxsuite takes finite bounds; larger magnitudes stand for "unbounded".
 _INFINITE_BOUND = 1e20
+BARRIER_ROW_BOUND = 1e9  # the open side (and the cap of the lower side) of a barrier row
 
 
 class Task(NamedTuple):
@@ -232,6 +237,14 @@ def heading_velocity_constraint(yaw_rad: float, cfg: VelocityQPConfig) -> Constr
     C[1, :2] = (-s, c)  # lateral component
     v = np.asarray(cfg.limits.base_linear_speed_limit_m_s[:2], dtype=float)
     return Constraint(C, -v, v.copy())
+
+
+def barrier_constraint(
+    p_xy: np.ndarray, circles: Sequence[tuple[np.ndarray, float]], dt_s: float, gamma: float
+) -> Constraint:
+    """One-tick DCBF rows ``2 (p − c)ᵀ v_xy Δt >= −γ h`` of the keep-out circles ``(c, r)`` at base
+    position ``p_xy`` (2,) [m] (:func:`hclm_lerobot.wbc.barriers.circle_dcbf_rows`)."""
+    return Constraint(*circle_dcbf_rows(p_xy, circles, dt_s, gamma, BARRIER_ROW_BOUND))
 
 
 def base_velocity_task(target_twist: np.ndarray, weight: float, name: str = "base") -> Task:
