@@ -73,10 +73,9 @@ def test_servo_lead_removes_most_of_the_standing_ee_sway():
     assert with_lead < 0.5 * without
 
 
-@pytest.mark.parametrize("inner_loop", [False, True])
-def test_a_100n_push_moves_the_base_several_cm_and_the_ee_under_2cm(inner_loop):
-    """Issue 3's check: 100 N for 0.2 s on a standing robot holding a fixed EE target."""
-    ee_dev, base_dev = _hold(WBCConfig(arm_inner_loop=inner_loop), force_n=100.0, after_s=2.5)
+def test_a_100n_push_moves_the_base_several_cm_and_the_ee_under_2cm():
+    """100 N for 0.2 s on a standing robot holding a fixed EE target."""
+    ee_dev, base_dev = _hold(WBCConfig(), force_n=100.0, after_s=2.5)
     assert base_dev > 0.04
     assert ee_dev < 0.02
 
@@ -102,17 +101,11 @@ def _carry_internal_force_p95(wbc: WBCConfig) -> float:
     return float(np.percentile(forces, 95))
 
 
-def test_no_servo_lead_inside_the_closed_chain():
-    """Leading the stiff servos while both arms hold the rigid rod feeds force back as position
-    steps: the internal force rings. Off in the chain (the default), it stays a few newtons. (With
-    the compliant chain, the default since session 10, the soft joints absorb the steps too.)"""
-    stiff = WBCConfig().with_closed_chain("stiff")
-    quiet = _carry_internal_force_p95(stiff)
-    ringing = _carry_internal_force_p95(replace(stiff, servo_lead_in_closed_chain=True))
-    assert quiet < 10.0
-    assert ringing > 2.0 * quiet
-
-
-def test_the_compliant_chain_carries_less_internal_force_than_the_stiff_one():
-    """Ideal bases, no perturbation: the compliant default's p95 is below the stiff chain's."""
-    assert _carry_internal_force_p95(WBCConfig()) < _carry_internal_force_p95(WBCConfig().with_closed_chain("stiff"))
+def test_the_compliant_chain_carries_less_internal_force_than_unit_servo_scales():
+    """Ideal bases, no perturbation: the default soft closed chain (servo scales 0.2, admittance
+    D = 30 N·s/m beyond 1 N) has a lower p95 internal force than nominal servos in the chain with a
+    slower, wider admittance (scales 1, D = 100 N·s/m beyond 2 N)."""
+    default = WBCConfig()
+    stiff = replace(default, closed_chain_servo_kp_scale=1.0, closed_chain_servo_kv_scale=1.0,
+                    admittance=replace(default.admittance, damping_n_s_per_m=100.0, deadband_n=2.0))
+    assert _carry_internal_force_p95(default) < _carry_internal_force_p95(stiff)

@@ -105,18 +105,13 @@ class WBCConfig:
     posture_gain_1_s: float = 1.0
     q_nominal_rad: tuple[float, ...] = field(default_factory=lambda: tuple(arx.Q_NOMINAL.tolist()))
     arm_leash_rad: float = 0.15
-    compensate_base_motion: bool = True  # feed the measured base twist forward through J_q⁺
-    base_motion_gain: float = 1.0  # fraction of the measured-minus-commanded base twist compensated
-    base_motion_cutoff_hz: float | None = None  # low-pass on the measured base twist (None: raw)
-    # Between ticks, at the physics rate, the arm's servo targets also absorb the base's deviation
-    # from its constant-twist prediction over the tick: q* = q_cmd − J_q⁺ J_b δ (see _inner_loop).
-    arm_inner_loop: bool = False
-    # Lead the position servos by their damping lag: target = q_cmd + (k_v / k_p) q̇_cmd.
+    # Feed the measured base twist, less the commanded one, forward through J_q⁺ (base_motion_correction).
+    compensate_base_motion: bool = True
+    # Lead the position servos by their damping lag: target = q_cmd + (k_v / k_p) q̇_cmd. While both
+    # grippers hold the shared object the lead is off: through the closed chain it turns every
+    # force-driven rate (admittance yield, feedback) into an immediate position step that the
+    # partner feels as force (measured with unit servo scales: ‖f_int‖ oscillating at 20–90 N in carrying).
     servo_velocity_lead: bool = True
-    # While both grippers hold the shared object the lead is off: through the stiff closed chain it
-    # turns every force-driven rate (admittance yield, feedback) into an immediate position step
-    # that the partner feels as force (measured: ‖f_int‖ oscillating at 20–90 N in carrying).
-    servo_lead_in_closed_chain: bool = False
     # Joint impedance while both grippers hold the shared object: the arm servos' k_p and k_v are
     # scaled by these (1: the nominal stiff servos). The two trunks vibrate at the trot's footfall
     # rate (~4.7 Hz, 1–2 mm) and the stiff chain turns that into internal force through the
@@ -127,8 +122,6 @@ class WBCConfig:
     # below, EE tracking as with the stiff chain (× 0.03 gives 7–9 N but 1.5 cm median tracking error).
     closed_chain_servo_kp_scale: float = _CLOSED_CHAIN_PRESETS["compliant"][0]
     closed_chain_servo_kv_scale: float = _CLOSED_CHAIN_PRESETS["compliant"][1]
-    # With False the EE task acts on the arm only and the base follows the MPC reference alone.
-    ee_task_moves_base: bool = True
     qp_dcbf_gamma_per_tick: float = 0.05
     # The MPC's base reference is low-passed [Hz]; the twist sent to the legs has a deadband
     # (vx, vy [m/s], ωz [rad/s]) so a robot doing fine manipulation stands instead of stepping.
@@ -283,8 +276,6 @@ class WholeBodyController:
         self.admittance = CooperativeAdmittance(cfg.admittance)
         scene.clear_substep_callbacks()
         self.locomotion = [make_locomotion(scene, i, cfg.locomotion) for i in range(N_ROBOTS)]
-        if cfg.arm_inner_loop:
-            scene.add_substep_callback(self._inner_loop)
         self._servo_lag_s = np.array([j.kv_nms_per_rad / j.kp_nm_per_rad for j in arx.ARM_JOINTS])
         self._q_nom = np.asarray(cfg.q_nominal_rad)
         self.obstacles: list[Obstacle] = []
@@ -306,15 +297,11 @@ class WholeBodyController:
         self._ticks_since_waypoint = self.config.ticks_per_waypoint
         self._q_cmd = [self.scene.arm_q(i) for i in range(N_ROBOTS)]
         self._q_lead = [np.zeros(arx.N_ARM) for _ in range(N_ROBOTS)]
-        self._inner: list[tuple | None] = [None] * N_ROBOTS
-        self._substep = 0
         self._adm_offset = np.zeros((N_ROBOTS, 6))
         self._base_ref = [np.zeros(3) for _ in range(N_ROBOTS)]  # (vx, vy, ψ̇) world
         self._nu_cmd = [np.zeros(12) for _ in range(N_ROBOTS)]
         self._tick = 0
         self._base_filters = [OnlineLowPass(self.config.base_cmd_cutoff_hz, self.config.tick_dt_s) for _ in range(N_ROBOTS)]
-        cut = self.config.base_motion_cutoff_hz
-        self._twist_filters = [OnlineLowPass(cut, self.config.tick_dt_s) if cut else None for _ in range(N_ROBOTS)]
         self.shared_object = None
         self._soft_servos = True  # forces the restore below
         self._set_soft_servos(False)
@@ -395,7 +382,6 @@ class WholeBodyController:
         for i in range(N_ROBOTS):
             ee = ee_now[i]
             jac = self.kin[i].ee_jacobian()
-            jac_task = jac if cfg.ee_task_moves_base else np.concatenate([np.zeros((6, 6)), jac[:, 6:]], axis=1)
             p_star = target.pos[i] + self._adm_offset[i, :3]
             err_p = p_star - ee.pos
             err_r = quat_error_rotvec(target.quat[i], ee.quat) + self._adm_offset[i, 3:]
@@ -404,7 +390,7 @@ class WholeBodyController:
             )
             w_ee = np.array([cfg.ee_weight] * 3 + [cfg.ee_rot_weight] * 3)
             tasks = [
-                Task("ee", np.sqrt(w_ee)[:, None] * jac_task, np.sqrt(w_ee) * e_ee, 1.0),
+                Task("ee", np.sqrt(w_ee)[:, None] * jac, np.sqrt(w_ee) * e_ee, 1.0),
                 base_velocity_task(np.array([base_cmd[i][0], base_cmd[i][1], 0, 0, 0, base_cmd[i][2]]), cfg.base_weight),
                 posture_task(q_arm[i], self._q_nom, cfg.posture_gain_1_s, cfg.posture_weight),
             ]
@@ -440,7 +426,6 @@ class WholeBodyController:
             self._execute(i, nu, jac, base[i], q_arm[i], target.gripper[i], hold=qp_failed[i], closed_chain=closed_chain)
         reactive_ms = (time.perf_counter() - t0) * 1e3
 
-        self._substep = 0
         scene.step()
         self._ticks_since_waypoint += 1
         self._tick += 1
@@ -559,35 +544,25 @@ class WholeBodyController:
     def _execute(self, i: int, nu: np.ndarray, jac: np.ndarray, base, q_arm: np.ndarray, gripper: float, hold: bool,
                  closed_chain: bool = False) -> None:
         cfg, scene = self.config, self.scene
-        pos_b, quat_b = base
+        quat_b = base[1]
         qd = nu[6:].copy()
         if hold:
             self.locomotion[i].set_twist(np.zeros(3))
-            self._inner[i] = None
             self._q_lead[i] = np.zeros(arx.N_ARM)
         else:
             if cfg.compensate_base_motion:
                 v_meas, w_body = scene.base_twist(i)
                 w_meas = quat_to_matrix(quat_b) @ w_body
-                measured = np.concatenate([v_meas, w_meas])
-                if self._twist_filters[i] is not None:
-                    measured = self._twist_filters[i].update(measured)
-                d_base = cfg.base_motion_gain * (measured - nu[:6])
-                m_corr = base_motion_correction(jac)
-                qd -= m_corr @ d_base
+                d_base = np.concatenate([v_meas, w_meas]) - nu[:6]
+                qd -= base_motion_correction(jac) @ d_base
             limit = cfg.qp.limits.velocity_limit[6:]
             qd = np.clip(qd, -limit, limit)
             self._q_cmd[i] = self._q_cmd[i] + qd * cfg.tick_dt_s
             self._q_cmd[i] = np.clip(self._q_cmd[i], q_arm - cfg.arm_leash_rad, q_arm + cfg.arm_leash_rad)
-            if cfg.servo_velocity_lead and (cfg.servo_lead_in_closed_chain or not closed_chain):
+            if cfg.servo_velocity_lead and not closed_chain:
                 self._q_lead[i] = self._servo_lag_s * qd
             else:
                 self._q_lead[i] = np.zeros(arx.N_ARM)
-            if cfg.arm_inner_loop:
-                v_meas, w_body = scene.base_twist(i)
-                if not cfg.compensate_base_motion:
-                    m_corr = base_motion_correction(jac)
-                self._inner[i] = (pos_b.copy(), quat_b.copy(), v_meas, quat_to_matrix(quat_b) @ w_body, m_corr)
             yaw = float(quat_to_rpy(quat_b)[2])
             c, s = np.cos(yaw), np.sin(yaw)
             vx, vy = nu[0], nu[1]
@@ -596,24 +571,3 @@ class WholeBodyController:
             self.locomotion[i].set_twist(twist)
         scene.set_arm_targets(i, self._q_cmd[i] + self._q_lead[i])
         scene.set_gripper(i, gripper)
-
-    def _inner_loop(self) -> None:
-        """Physics-rate base-motion compensation of the arm between two ticks.
-
-        With the tick's base pose ``(p₀, R₀)`` and measured twist ``(v, ω)``, the base is predicted
-        at ``p̂ = p₀ + v τ``, ``R̂ = exp(ω τ) R₀`` after ``τ``; its deviation ``δ = [p − p̂;
-        log(R R̂ᵀ)]`` moves the EE by ``J_b δ``, which the arm cancels to first order:
-        ``q* = q_cmd − J_q⁺ J_b δ``.
-        """
-        scene = self.scene
-        tau = self._substep * scene.config.physics_dt_s
-        self._substep += 1
-        for i in range(N_ROBOTS):
-            state = self._inner[i]
-            if state is None or tau <= 0.0:
-                continue
-            p0, q0, v, w, m_corr = state
-            pos, quat = scene.base_pose(i)
-            d_rot = quat_error_rotvec(quat, q0) - w * tau  # log(R R₀ᵀ) − ω τ, first order in τ
-            delta = np.concatenate([pos - p0 - v * tau, d_rot])
-            scene.set_arm_targets(i, self._q_cmd[i] + self._q_lead[i] - m_corr @ delta)
