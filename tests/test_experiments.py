@@ -49,21 +49,19 @@ def test_obstacle_quick(tmp_path):
     assert res["locomotion"] == "legged" and res["barrier_tube_m"] > 0
     assert res["success"] and res["mpc_failures"] == 0
     assert res["min_barrier_value_m2"] >= 0.0 and res["min_base_obstacle_distance_m"] >= 0.60
-    assert res["trials"] == res["successes"] == 1 and res["min_barrier_value_m2_all"] == res["min_barrier_value_m2"]
+    assert res["trials"] == res["successes"] == 1
     assert [t["seed"] for t in res["per_trial"]] == [0]
+    assert res["per_trial"][0]["min_barrier_value_m2"] == res["min_barrier_value_m2"]
     assert (tmp_path / "obstacle_trajectory.png").is_file()
 
 
 def test_compliance_quick(tmp_path):
-    """Drift while carrying: internal force is measured with and without admittance, for both
-    closed-chain presets; the admittance lowers it in each, and the compliant chain carries less
-    than the stiff one (legged, seed 0: about 9 N against 30 N, docs/RESULTS.md §6)."""
+    """Drift while carrying: internal force is measured with and without admittance, and the
+    admittance lowers its peak (legged, seed 0: about 9 N with it, docs/RESULTS.md §6)."""
     res = _run(["compliance"], tmp_path)
-    runs = {(r["closed_chain"], r["admittance"]): r["peak_internal_force_n"] for r in res["runs"]}
-    assert set(runs) == {(c, a) for c in ("compliant", "stiff") for a in (True, False)}
-    for chain in ("compliant", "stiff"):
-        assert runs[(chain, False)] > runs[(chain, True)]
-    assert runs[("compliant", True)] < runs[("stiff", True)]
+    runs = {r["admittance"]: r["peak_internal_force_n"] for r in res["runs"]}
+    assert set(runs) == {True, False} and runs[False] > runs[True]
+    assert res["closed_chain_servo_kp_scale"] < 1.0  # the compliant closed chain of the default controller
     assert (tmp_path / "compliance_internal_force.png").is_file()
 
 
@@ -87,7 +85,7 @@ def test_table1_quick(table1_quick):
 def test_table1_rerun_reuses_data_and_policies(table1_quick):
     """--reuse-data --reuse-policies evaluates the same checkpoints again without recording or training."""
     first, out = table1_quick
-    ckpt = out / "policies" / "carrying_BW" / "checkpoints" / "last" / "pretrained_model" / "model.safetensors"
+    ckpt = out / "policies" / "carrying_BW_s0" / "checkpoints" / "last" / "pretrained_model" / "model.safetensors"
     mtime = ckpt.stat().st_mtime_ns
     res = _run(["table1", "--tasks", "carrying", "--locomotion", "ideal", "--reuse-data", "--reuse-policies",
                 "--samples", "2"], out, timeout=1400)
@@ -99,21 +97,23 @@ def test_table1_rerun_reuses_data_and_policies(table1_quick):
 
 
 @pytest.mark.timeout(1500)
-def test_table1_bw_only_with_ema_on_the_same_data(table1_quick, tmp_path):
-    """--frames BW --ema: one BW policy, trained with weight averaging (every step), W cells absent."""
+def test_table1_bw_only_on_the_same_data(table1_quick, tmp_path):
+    """--frames BW: one BW policy, trained with the recipe's weight averaging (every step), W cells absent."""
     import shutil
 
     _, out = table1_quick
     shutil.copytree(out / "data", tmp_path / "data")
-    res = _run(["table1", "--tasks", "carrying", "--locomotion", "ideal", "--reuse-data", "--frames", "BW", "--ema"],
+    res = _run(["table1", "--tasks", "carrying", "--locomotion", "ideal", "--reuse-data", "--frames", "BW"],
                tmp_path, timeout=1400)
     assert {(c["frame"], c["orientation"]) for c in res["cells"]} == {("BW", "nominal"), ("BW", "arbitrary")}
     assert "| carrying | — | — |" in res["table_markdown"]
     assert all(set(c["failure_modes"]) == {"missed_grasp", "prop_knocked_before_grasp", "slipped", "stalled"} for c in res["cells"])
     from hclm_lerobot.policies.hclm_diffusion.modeling_hclm_diffusion import HCLMDiffusionPolicy
 
-    policy = HCLMDiffusionPolicy.from_pretrained(tmp_path / "policies" / "carrying_BW" / "checkpoints" / "last" / "pretrained_model")
+    policy = HCLMDiffusionPolicy.from_pretrained(tmp_path / "policies" / "carrying_BW_s0" / "checkpoints" / "last" / "pretrained_model")
     assert policy.config.use_ema and int(policy.ema_updates) == 2  # --quick trains 2 steps
+    assert tuple(policy.config.down_dims) == (128, 256) and policy.config.n_obs_steps == 2  # carrying's recipe
+    assert not policy.config.use_images and policy.config.use_env_state
 
 
 def test_table1_rejects_unknown_frames(tmp_path):
@@ -128,7 +128,7 @@ def test_table1_rejects_unknown_frames(tmp_path):
 def test_latency_quick(table1_quick, tmp_path):
     """The latency sweep evaluates a checkpoint at the first and last latency and draws the curve."""
     _, out = table1_quick
-    ckpt = out / "policies" / "carrying_BW" / "checkpoints" / "last" / "pretrained_model"
+    ckpt = out / "policies" / "carrying_BW_s0" / "checkpoints" / "last" / "pretrained_model"
     res = _run(["latency", "--policy", str(ckpt), "--latencies", "0,150,400", "--locomotion", "ideal"], tmp_path)
     assert [r["latency_ms"] for r in res["rows"]] == [0.0, 400.0]
     assert [r["latency_steps"] for r in res["rows"]] == [0, 8]
@@ -140,7 +140,7 @@ def test_latency_quick(table1_quick, tmp_path):
 def test_openloop_quick(table1_quick, tmp_path):
     """The open-loop check predicts from dataset frames and writes its figures."""
     _, out = table1_quick
-    ckpt = out / "policies" / "carrying_W" / "checkpoints" / "last" / "pretrained_model"
+    ckpt = out / "policies" / "carrying_W_s0" / "checkpoints" / "last" / "pretrained_model"
     res = _run(["openloop", "--policy", str(ckpt), "--dataset-root", str(out / "data" / "carrying")], tmp_path)
     assert res["frames"] == 8 and res["frame"] == "W" and 0 < res["actions_compared"] <= 8 * 8 * 2
     assert 0.0 <= res["position_error_median_m"] <= res["position_error_p90_m"] <= res["position_error_max_m"]
@@ -156,11 +156,11 @@ def test_openloop_compares_every_unpadded_action_once(table1_quick):
     episode of length L has min(T_a, L - t) real actions ahead (two robots each)."""
     from lerobot.datasets import LeRobotDatasetMetadata
 
-    from hclm_lerobot.scripts.experiment import open_loop_errors
+    from hclm_lerobot.experiments.openloop import open_loop_errors
 
     _, out = table1_quick
     root = out / "data" / "carrying"
-    ckpt = out / "policies" / "carrying_BW" / "checkpoints" / "last" / "pretrained_model"
+    ckpt = out / "policies" / "carrying_BW_s0" / "checkpoints" / "last" / "pretrained_model"
     meta = LeRobotDatasetMetadata("local/x", root=root)
     lengths = [int(t - f) for f, t in zip(meta.episodes["dataset_from_index"], meta.episodes["dataset_to_index"], strict=True)]
     t_a = json.loads((ckpt / "config.json").read_text())["n_action_steps"]
@@ -176,7 +176,7 @@ def test_openloop_compares_every_unpadded_action_once(table1_quick):
 
 
 def test_max_tolerated_latency_counts_a_drop_of_exactly_the_tolerance_as_tolerated():
-    from hclm_lerobot.scripts.experiment import max_tolerated_latency
+    from hclm_lerobot.experiments.latency import max_tolerated_latency
 
     rows = [{"latency_ms": ms, "success_rate": r} for ms, r in ((0.0, 0.4), (100.0, 0.3), (200.0, 0.0), (300.0, 0.4))]
     assert max_tolerated_latency(rows, 0.1) == 100.0  # 0.3 is 0.1 below 0.4: tolerated; 0.0 is not
@@ -185,7 +185,7 @@ def test_max_tolerated_latency_counts_a_drop_of_exactly_the_tolerance_as_tolerat
     assert max_tolerated_latency([], 0.1) is None
 
 
-@pytest.mark.parametrize("latencies, message", [("0,abc", "comma-separated numbers"), ("0,-5", "finite and >= 0")])
+@pytest.mark.parametrize("latencies, message", [("0,abc", "comma-separated numbers"), ("0,-5", "finite and >= 0"), ("nan", "finite and >= 0")])
 def test_latency_rejects_bad_latencies(latencies, message, tmp_path):
     out = subprocess.run(
         [sys.executable, "-m", "hclm_lerobot.scripts.experiment", "latency", "--policy", str(tmp_path),
@@ -195,42 +195,103 @@ def test_latency_rejects_bad_latencies(latencies, message, tmp_path):
     assert out.returncode != 0 and message in out.stderr
 
 
-def test_table1_passes_the_unet_widths_to_training(monkeypatch, tmp_path):
-    import hclm_lerobot.scripts.experiment as ex
+def _table1_commands(monkeypatch, tmp_path, *options):
+    """The hclm-record / hclm-train / hclm-eval command lines ``hclm-experiment table1 OPTIONS`` runs
+    (the commands themselves replaced by a recorder returning what the CLI's JSON would hold)."""
+    from hclm_lerobot.experiments import table1
+    from hclm_lerobot.scripts import experiment as cli
 
     calls = []
-    monkeypatch.setattr(ex, "_run_module", lambda module, argv, **kw: calls.append(argv))
-    args = ex.build_parser().parse_args(["table1", "--down-dims", "128,256", "--step-embed-dim", "64", "--n-obs-steps", "8"])
-    ex._train_table1_policy(args, "carrying", "BW", tmp_path / "data", tmp_path / "run")
-    assert "--policy.down_dims=[128,256]" in calls[0] and "--policy.diffusion_step_embed_dim=64" in calls[0]
-    assert "--policy.n_obs_steps=8" in calls[0]
-    ex._train_table1_policy(ex.build_parser().parse_args(["table1"]), "carrying", "BW", tmp_path, tmp_path)
-    assert not any(a.startswith(("--policy.down_dims", "--policy.diffusion_step", "--policy.n_obs_steps")) for a in calls[1])
-    with pytest.raises(SystemExit):
-        ex.build_parser().parse_args(["table1", "--down-dims", "128,x"])
-    for bad in (["--down-dims", "128,0"], ["--step-embed-dim", "0"], ["--step-embed-dim", "x"], ["--n-obs-steps", "0"]):
+
+    def fake(module, argv, **kw):
+        calls.append((module.rsplit(".", 1)[-1], argv))
+        return {"episodes_recorded": 50, "successes": 0, "trials": 1}
+
+    monkeypatch.setattr(table1, "run_command", fake)
+    cfg, run = cli.study(cli.build_parser().parse_args(["table1", "--output-dir", str(tmp_path), *options]))
+    run(cfg)
+    return calls
+
+
+def _flag(argv, name):
+    """The value of ``--name=value`` or ``--name value`` in ``argv``."""
+    for i, a in enumerate(argv):
+        if a.startswith(name + "="):
+            return a.split("=", 1)[1]
+        if a == name:
+            return argv[i + 1]
+    raise AssertionError(f"{name} not in {argv}")
+
+
+def test_table1_runs_each_scenarios_recipe_by_default(monkeypatch, tmp_path):
+    """Without tuning options every scenario records and trains with its Table I recipe
+    (experiments/recipes.py), state-only; packing trains with both of its training seeds."""
+    from hclm_lerobot.experiments.recipes import TABLE1_RECIPES
+
+    calls = _table1_commands(monkeypatch, tmp_path, "--frames", "BW")
+    trains = [argv for cmd, argv in calls if cmd == "train"]
+    by_task = {}
+    for argv in trains:
+        by_task.setdefault(_flag(argv, "--dataset.repo_id").removeprefix("local/hclm_"), []).append(argv)
+    assert set(by_task) == {"carrying", "packing", "handover_kitchen", "handover_warehouse"}
+    expected = {  # task: (steps, n_obs_steps, training seeds), as docs/RESULTS.md §3.10, §3.11, §3.13
+        "carrying": (8000, 2, ["0"]), "packing": (8000, 2, ["0", "1"]),
+        "handover_kitchen": (14000, 8, ["0"]), "handover_warehouse": (14000, 8, ["0"]),
+    }
+    for task, (steps, n_obs, seeds) in expected.items():
+        assert [_flag(a, "--seed") for a in by_task[task]] == seeds, task
+        for argv in by_task[task]:
+            assert _flag(argv, "--steps") == str(steps) and _flag(argv, "--policy.n_obs_steps") == str(n_obs)
+            assert _flag(argv, "--policy.down_dims") == "[128,256]" and _flag(argv, "--policy.diffusion_step_embed_dim") == "64"
+            assert _flag(argv, "--policy.use_images") == "false" and _flag(argv, "--policy.use_env_state") == "true"
+            assert _flag(argv, "--policy.use_ema") == "true" and _flag(argv, "--policy.prediction_type") == "sample"
+            assert _flag(argv, "--policy.scheduler_warmup_steps") == "500" and _flag(argv, "--batch_size") == "64"
+            assert _flag(argv, "--frame") == "BW" and TABLE1_RECIPES[task].train_steps == steps
+    records = {_flag(argv, "--task"): argv for cmd, argv in calls if cmd == "record"}
+    for argv in records.values():  # 50 kept DART demonstrations of at most 63 seeds, state only
+        assert _flag(argv, "--until-kept") == "50" and _flag(argv, "--episodes") == "63"
+        assert _flag(argv, "--demo-noise-m") == "0.015" and "--no-images" in argv
+    evals = [argv for cmd, argv in calls if cmd == "eval"]
+    assert len(evals) == 2 * len(trains) and {_flag(a, "--trials") for a in evals} == {"20"}
+    assert {_flag(a, "--seed") for a in evals} == {"1000"}
+
+
+def test_table1_options_override_the_recipe(monkeypatch, tmp_path):
+    calls = _table1_commands(monkeypatch, tmp_path, "--tasks", "packing", "--frames", "W", "--down-dims", "64,128",
+                             "--step-embed-dim", "32", "--n-obs-steps", "4", "--train-steps", "100", "--train-seeds", "3",
+                             "--demos", "4", "--trials", "2", "--qp-fallback", "relax", "--locomotion", "ideal")
+    (train,) = [argv for cmd, argv in calls if cmd == "train"]
+    assert _flag(train, "--policy.down_dims") == "[64,128]" and _flag(train, "--policy.diffusion_step_embed_dim") == "32"
+    assert _flag(train, "--policy.n_obs_steps") == "4" and _flag(train, "--steps") == "100" and _flag(train, "--seed") == "3"
+    assert _flag(train, "--policy.scheduler_warmup_steps") == "10"  # min(500, steps // 10)
+    (record,) = [argv for cmd, argv in calls if cmd == "record"]
+    assert _flag(record, "--until-kept") == "4" and _flag(record, "--episodes") == "5"
+    for cmd, argv in calls:
+        if cmd != "train":  # the controller options reach the recording and the evaluations
+            assert _flag(argv, "--qp-fallback") == "relax" and _flag(argv, "--locomotion") == "ideal"
+    assert {_flag(a, "--trials") for cmd, a in calls if cmd == "eval"} == {"2"}
+    from hclm_lerobot.scripts import experiment as cli
+
+    for bad in (["--down-dims", "128,x"], ["--down-dims", "128,0"], ["--step-embed-dim", "0"], ["--n-obs-steps", "0"]):
         with pytest.raises(SystemExit):
-            ex.build_parser().parse_args(["table1", *bad])
+            cli.build_parser().parse_args(["table1", *bad])
+    with pytest.raises(SystemExit):  # a recipe value the recipe rejects: before anything runs
+        cli.main(["table1", "--output-dir", str(tmp_path), "--lr", "-1"])
+    with pytest.raises(SystemExit):
+        cli.main(["table1", "--output-dir", str(tmp_path), "--tasks", "juggling"])
 
 
-def test_table1_records_until_the_demos_th_success(monkeypatch, tmp_path):
-    """table1 asks hclm-record for --demos kept episodes out of at most ceil(1.25 * demos) seeds."""
-    import hclm_lerobot.scripts.experiment as ex
+def test_demo_attempts_round_up_a_quarter_more():
+    from hclm_lerobot.experiments.recipes import demo_attempts
 
-    class Recorded(Exception):
-        pass
+    assert [demo_attempts(n) for n in (1, 2, 4, 50)] == [2, 3, 5, 63]
 
-    calls = []
 
-    def fake_run(module, argv, **kw):
-        calls.append((module, argv))
-        raise Recorded
+def test_table_markdown_shows_every_training_of_a_scenario():
+    from hclm_lerobot.experiments.table1 import table_markdown
 
-    monkeypatch.setattr(ex, "_run_module", fake_run)
-    args = ex.build_parser().parse_args(["table1", "--tasks", "packing", "--output-dir", str(tmp_path)])
-    with pytest.raises(Recorded):
-        ex.run_table1(args)
-    module, argv = calls[0]
-    assert module == "hclm_lerobot.scripts.record"
-    assert argv[argv.index("--until-kept") + 1] == "50" and argv[argv.index("--episodes") + 1] == "63"
-    assert [ex.demo_attempts(n) for n in (1, 2, 4, 50)] == [2, 3, 5, 63]
+    cells = [{"task": "packing", "frame": "BW", "orientation": o, "train_seed": s, "successes": n, "trials": 20}
+             for s, (a, b) in ((0, (14, 12)), (1, (20, 20))) for o, n in (("nominal", a), ("arbitrary", b))]
+    table = table_markdown(cells, ("packing",))
+    assert "| packing (training seed 0) | — | — | 14/20 | 12/20 |" in table
+    assert "| packing (training seed 1) | — | — | 20/20 | 20/20 |" in table

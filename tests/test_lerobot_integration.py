@@ -344,23 +344,20 @@ def test_env_config_maps_to_policy_features(vec_env):
     with pytest.raises(ConfigError):
         HCLMEnvConfig(task="juggling")
     with pytest.raises(ConfigError):
-        HCLMEnvConfig(task="handover_kitchen", closed_chain="soft")
+        HCLMEnvConfig(task="handover_kitchen", qp_fallback="pray")
 
 
-def test_env_closed_chain_reaches_the_controller(vec_env):
-    """The env runs the controller preset its config names (compliant by default, as hclm-eval)."""
+def test_env_qp_fallback_reaches_the_controller(vec_env):
+    """The env runs the controller its config names (the default fallback, as hclm-eval; or relax)."""
     from hclm_lerobot.envs.hclm_env import HCLMEnv
     from hclm_lerobot.wbc.controller import WBCConfig
 
-    def chain(c: WBCConfig) -> tuple[float, float, float, float]:
-        return (c.closed_chain_servo_kp_scale, c.closed_chain_servo_kv_scale, c.admittance.damping_n_s_per_m, c.admittance.deadband_n)
-
     cfg, vec = vec_env
-    assert cfg.gym_kwargs["closed_chain"] == "compliant"
-    assert chain(vec.envs[0].unwrapped.session.wbc_config) == chain(WBCConfig().with_closed_chain("compliant"))
-    env = HCLMEnv(**HCLMEnvConfig(task="carrying", closed_chain="stiff", use_images=False, **FAST).gym_kwargs)
+    assert cfg.gym_kwargs["qp_fallback"] is None
+    assert vec.envs[0].unwrapped.session.wbc_config == WBCConfig()
+    env = HCLMEnv(**HCLMEnvConfig(task="carrying", qp_fallback="relax", use_images=False, **FAST).gym_kwargs)
     try:
-        assert chain(env.session.wbc_config) == chain(WBCConfig().with_closed_chain("stiff")) == (1.0, 1.0, 100.0, 2.0)
+        assert env.session.wbc_config == WBCConfig(qp_fallback="relax") != WBCConfig()
     finally:
         env.close()
 

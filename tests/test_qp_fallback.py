@@ -87,27 +87,3 @@ def test_band_release_obeys_the_barrier_where_the_band_would_hold():
     # leaves the circle's centre faster than the band's 0.05 m/s would let it
     assert stats_on["qp_failures"] > 0 and stats_on["qp_band_released"] == stats_on["qp_failures"] and held_on == 0
     assert moved_on > moved_off + 0.01, (moved_on, moved_off)
-
-
-def test_cli_flag_turns_the_band_release_off_in_every_experiment():
-    from hclm_lerobot.scripts import experiment
-
-    parser = experiment.build_parser()
-    for name in ("push", "obstacle", "compliance", "table1", "latency", "openloop"):
-        assert parser.parse_args([name]).qp_band_release is True
-        off = parser.parse_args([name, "--no-qp-band-release"])
-        assert off.qp_band_release is False
-        assert experiment._wbc(off, "compliant").qp_release_band is False
-        if name != "compliance":  # its --closed-chain may name both presets
-            assert experiment._wbc(off).qp_release_band is False
-            assert experiment._eval_wbc_args(off)[-1] == "--no-qp-band-release"
-            assert "--no-qp-band-release" not in experiment._eval_wbc_args(parser.parse_args([name]))
-
-
-def test_eval_and_demo_take_the_band_release_flag():
-    from hclm_lerobot.scripts import demo, eval as eval_cli
-
-    for cli, required in ((demo, []), (eval_cli, ["--task", "packing"])):
-        parser = cli.build_parser()
-        assert parser.parse_args(required).qp_band_release is True
-        assert parser.parse_args([*required, "--no-qp-band-release"]).qp_band_release is False

@@ -199,8 +199,7 @@ def test_eval_policy_checkpoint_with_latency_and_rerun(checkpoint, workdir):
     cmd = [
         str(BIN / "hclm-eval"), "--task", "handover_kitchen", "--orientation", "arbitrary", "--policy", str(checkpoint),
         "--trials", "1", "--seed", "7", "--locomotion", "ideal", "--max-steps", "12", "--latency-ms", "100",
-        "--camera-size", str(CAM), "--rerun", str(rrd), "--action-smoothing", "5", "--chunk-blend", "3",
-        "--samples", "3", "--sample-reduction", "medoid", "--json",
+        "--camera-size", str(CAM), "--rerun", str(rrd), "--samples", "3", "--qp-fallback", "relax", "--json",
     ]  # fmt: skip
     out = _run(cmd, workdir)
     assert out.returncode == 0, out.stderr[-4000:]
@@ -212,9 +211,8 @@ def test_eval_policy_checkpoint_with_latency_and_rerun(checkpoint, workdir):
     assert sum(result["failures"].values()) + result["successes"] == 1
     # Two chunks at least: requested at 0 and 6 (n_action_steps 8 - 2 steps of latency).
     assert result["inference_ms"] is not None and result["steps"][0] <= 12
-    assert result["action_smoothing_window"] == 5
-    assert result["chunk_blend_steps"] == 3 and result["n_action_steps"] == 8  # 8 executed, 3 more for blending
-    assert result["num_action_samples"] == 3 and result["action_sample_reduction"] == "medoid"
+    assert result["n_action_steps"] == 8 and result["num_action_samples"] == 3
+    assert result["qp_fallback"] == "relax"  # the shared controller option reaches the controller
     assert [d["seed"] for d in result["trial_details"]] == [7]
 
     import rerun as rr
@@ -232,7 +230,6 @@ def test_eval_expert_in_process(capsys):
     result = _last_json(capsys.readouterr().out)
     assert result["policy"] == "expert" and result["seeds"] == [1, 2] and result["failures"] == {"max_steps": 2}
     assert result["qp_fallback"] == "hold" and result["qp_failures"] == sum(d["qp_failures"] for d in result["trial_details"])
-    assert result["qp_band_release"] is True
     assert result["qp_band_released"] == sum(d["qp_band_released"] for d in result["trial_details"]) <= result["qp_failures"]
 
 
@@ -246,57 +243,6 @@ def test_eval_trial_details_show_the_experts_two_holding_grasps(capsys):
     assert all(c["lost_t_s"] is None for c in detail["closes"]), detail  # held to the end (7 s)
     assert all(abs(c["dz_m"]) < 0.005 for c in detail["closes"]), detail  # at the rod's centre height
     assert detail["prop_shift_before_grasp_m"] < 0.005 and detail["longest_still_s"] > 0.0
-
-
-def test_chunk_blend_must_fit_in_the_chunk(checkpoint):
-    from hclm_lerobot.rollout.evaluation import AsyncChunkPolicy
-    from hclm_lerobot.errors import ConfigError
-
-    for k in (-1, 8):  # horizon 16 - 2 observation steps + 1 = 15 actions: 8 executed + at most 7
-        with pytest.raises(ConfigError, match="chunk_blend_steps"):
-            AsyncChunkPolicy(checkpoint, chunk_blend_steps=k)
-
-
-def test_blend_chunks_cross_fades_from_the_previous_chunk():
-    """Against the formula written out per element: a = (1 - w) a_prev + w a_new, w = (m + 1) / (K + 1)."""
-    from hclm_lerobot.datasets.schema import GRIPPER_INDICES, POS_SLICES, QUAT_SLICES
-    from hclm_lerobot.rollout.evaluation import blend_chunks
-
-    rng = np.random.default_rng(0)
-
-    def chunk(n):
-        a = rng.normal(size=(n, 16))
-        for sl in QUAT_SLICES:
-            a[:, sl] /= np.linalg.norm(a[:, sl], axis=1, keepdims=True)
-        return a
-
-    prev, new = chunk(15), chunk(15)
-    new[:, QUAT_SLICES[1]] = -prev[:, QUAT_SLICES[1]]  # robot 2: the previous rotations with the other sign
-    r_prev, r_new, first, k = 10, 18, 20, 3  # requested at 10 and 18, the new one arrives at 20 (latency 2)
-    out = blend_chunks((r_prev, prev), (r_new, new), first, k)
-    for j in range(15):
-        step = r_new + j
-        m = step - first
-        if 0 <= m < k:
-            w = (m + 1) / (k + 1)
-            old = prev[step - r_prev]
-            for sl in POS_SLICES:
-                np.testing.assert_allclose(out[j, sl], (1 - w) * old[sl] + w * new[j, sl], atol=1e-12)
-            for sl in QUAT_SLICES:
-                q_old = old[sl] * np.sign(np.dot(old[sl], new[j, sl]) or 1.0)
-                q = (1 - w) * q_old + w * new[j, sl]
-                np.testing.assert_allclose(out[j, sl], q / np.linalg.norm(q), atol=1e-12)
-            for g in GRIPPER_INDICES:
-                assert out[j, g] == new[j, g]
-        else:
-            np.testing.assert_array_equal(out[j], new[j])
-    # continuity: the first blended target is (K / (K + 1)) of the way back to the previous chunk's
-    j0 = first - r_new
-    jump_before = np.abs(new[j0, POS_SLICES[0]] - prev[first - r_prev, POS_SLICES[0]])
-    jump_after = np.abs(out[j0, POS_SLICES[0]] - prev[first - r_prev, POS_SLICES[0]])
-    np.testing.assert_allclose(jump_after, jump_before / (k + 1), atol=1e-12)
-    # steps the previous chunk does not reach keep the new chunk's action
-    np.testing.assert_array_equal(blend_chunks((0, prev[:3]), (r_new, new), first, k), new)
 
 
 def test_failure_modes_count_failed_trials_only():
@@ -365,6 +311,9 @@ def test_trial_events_flag_an_empty_close_a_knocked_prop_and_a_stall():
         (["--task", "handover_kitchen", "--trials", "0"], "--trials"),
         (["--task", "handover_kitchen", "--latency-ms", "-5"], "latency_ms"),
         (["--task", "handover_kitchen", "--orientation", "sideways"], "invalid choice"),
+        # the shared options are checked by the configs they build, which name them
+        (["--task", "handover_kitchen", "--qp-fallback", "pray"], "qp_fallback"),
+        (["--task", "handover_kitchen", "--locomotion", "hover"], "locomotion"),
     ],
 )
 def test_eval_rejects_bad_arguments(args, message, capsys):
@@ -386,42 +335,6 @@ def test_eval_rejects_zero_samples(checkpoint, capsys):
     with pytest.raises(SystemExit) as exc:
         eval_cli.main(["--task", "handover_kitchen", "--policy", str(checkpoint), "--samples", "0"])
     assert exc.value.code == 2 and "num_action_samples" in capsys.readouterr().err
-
-
-def test_eval_sample_reduction_choices_are_the_policys():
-    # the CLI lists them literally (its parser must not import torch); they must not drift apart
-    from hclm_lerobot.policies.hclm_diffusion.configuration_hclm_diffusion import SAMPLE_REDUCTIONS
-
-    action = next(a for a in eval_cli.build_parser()._actions if a.dest == "sample_reduction")
-    assert tuple(action.choices) == SAMPLE_REDUCTIONS
-
-
-def test_qp_fallback_choices_are_the_controllers():
-    from hclm_lerobot.scripts import demo as demo_cli
-    from hclm_lerobot.wbc.controller import QP_FALLBACKS
-
-    for cli in (eval_cli, demo_cli):
-        action = next(a for a in cli.build_parser()._actions if a.dest == "qp_fallback")
-        assert tuple(action.choices) == QP_FALLBACKS and action.default == "hold"
-
-
-def test_closed_chain_choices_are_the_controllers():
-    from hclm_lerobot.scripts import demo as demo_cli
-    from hclm_lerobot.scripts import experiment as experiment_cli
-    from hclm_lerobot.scripts import record as record_cli
-    from hclm_lerobot.wbc.controller import CLOSED_CHAINS
-
-    for cli in (eval_cli, demo_cli, record_cli):
-        action = next(a for a in cli.build_parser()._actions if a.dest == "closed_chain")
-        assert tuple(action.choices) == CLOSED_CHAINS and action.default == "compliant"
-    subs = next(a for a in experiment_cli.build_parser()._actions if a.dest == "experiment").choices
-    for name, sub in subs.items():
-        action = next(a for a in sub._actions if a.dest == "closed_chain")
-        if name == "compliance":  # compares presets: one of them or both
-            assert experiment_cli.compliance_chains(action.default) == CLOSED_CHAINS
-            assert experiment_cli.compliance_chains("stiff") == ("stiff",)
-        else:
-            assert tuple(action.choices) == CLOSED_CHAINS and action.default == "compliant"
 
 
 def test_eval_rejects_a_frame_the_policy_was_not_trained_in(checkpoint, capsys):

@@ -23,7 +23,7 @@ class HCLMEnvConfig(EnvConfig):
     ``frame`` must be the evaluated policy's frame (its ``config.json`` "frame"): the env reports
     observations and reads actions in it. ``use_images=false`` skips rendering the wrist cameras
     (for state-only policies). ``episode_length`` [steps] defaults to the task's time limit.
-    ``closed_chain`` is the whole-body controller's closed-chain preset (``compliant`` or ``stiff``).
+    ``qp_fallback`` is the whole-body controller's ``WBCConfig.qp_fallback`` (None: its default).
     """
 
     task: str | None = "handover_kitchen"
@@ -36,12 +36,11 @@ class HCLMEnvConfig(EnvConfig):
     use_images: bool = True
     episode_length: int | None = None
     admittance: bool = True
-    closed_chain: str = "compliant"  # WBCConfig.with_closed_chain preset: "compliant" | "stiff"
+    qp_fallback: str | None = None  # "hold" | "relax"; None: the controller's default
 
     def __post_init__(self) -> None:
         from hclm_lerobot.tasks.registry import make_scenario
-        from hclm_lerobot.tasks.session import SessionConfig, policy_rate_hz
-        from hclm_lerobot.wbc.controller import WBCConfig
+        from hclm_lerobot.tasks.session import SessionConfig, policy_rate_hz, wbc_config
 
         if self.task is None:
             raise ConfigError("--env.task is required (e.g. handover_kitchen).")
@@ -58,7 +57,7 @@ class HCLMEnvConfig(EnvConfig):
             camera_height=self.camera_height,
             camera_width=self.camera_width,
         )  # validates the names and the camera size
-        WBCConfig().with_closed_chain(self.closed_chain)  # validates the preset name
+        wbc_config(self.qp_fallback)  # validates the fallback's name
         env_dim = make_scenario(self.task).env_state_dim
         if not self.features:
             self.features = {
@@ -91,7 +90,7 @@ class HCLMEnvConfig(EnvConfig):
             "use_images": self.use_images,
             "episode_length": self.episode_length,
             "admittance": self.admittance,
-            "closed_chain": self.closed_chain,
+            "qp_fallback": self.qp_fallback,
         }
 
     def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, gym.vector.VectorEnv]]:

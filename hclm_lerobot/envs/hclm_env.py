@@ -11,9 +11,8 @@ Action: ``Box(16)``, the same layout (absolute EE targets + gripper commands), o
 period per ``step``. Reward 1 on success, else 0. ``info["is_success"]`` every step; on the last
 step of an episode also ``info["final_info"] = {"is_success", "failure_reason"}``. The episode
 terminates when the task succeeds or fails (fall, drop, collision, timeout, sim error) and is
-truncated after ``episode_length`` steps. ``closed_chain`` picks the whole-body controller's
-closed-chain preset (:data:`hclm_lerobot.wbc.controller.CLOSED_CHAINS`: ``"compliant"``, the default,
-or ``"stiff"``, the controller of the figures before session 10), as ``hclm-eval --closed-chain`` does.
+truncated after ``episode_length`` steps. ``qp_fallback`` is the whole-body controller's
+``WBCConfig.qp_fallback`` (None: its default), as ``hclm-eval --qp-fallback``.
 """
 
 from __future__ import annotations
@@ -60,11 +59,10 @@ class HCLMEnv(gym.Env):
         use_images: bool = True,
         episode_length: int | None = None,
         admittance: bool = True,
-        closed_chain: str = "compliant",
+        qp_fallback: str | None = None,
         render_mode: str | None = "rgb_array",
     ) -> None:
-        from hclm_lerobot.tasks.session import Session, SessionConfig
-        from hclm_lerobot.wbc.controller import WBCConfig
+        from hclm_lerobot.tasks.session import Session, SessionConfig, wbc_config
 
         self.session = Session(
             SessionConfig(
@@ -75,7 +73,7 @@ class HCLMEnv(gym.Env):
                 camera_width=camera_width,
                 render_cameras=use_images,
                 admittance=admittance,
-                wbc=WBCConfig().with_closed_chain(closed_chain),
+                wbc=wbc_config(qp_fallback),
             )
         )
         scenario = self.session.scenario

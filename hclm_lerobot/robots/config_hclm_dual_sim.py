@@ -35,7 +35,7 @@ class HCLMDualSimConfig(RobotConfig):
     seed: int = 0
     render_cameras: bool = True
     admittance: bool = True
-    closed_chain: str = "compliant"  # WBCConfig.with_closed_chain preset: "compliant" | "stiff"
+    qp_fallback: str | None = None  # WBCConfig.qp_fallback: "hold" | "relax"; None: the controller's default
     # Execution noise on expert-driven episodes [m] (DART; tasks.session): recorded actions stay clean.
     demo_noise_m: float = 0.0
     # Start episode k (seed + k) when lerobot-record announces "Recording episode k" (its only
@@ -57,8 +57,7 @@ class HCLMDualSimConfig(RobotConfig):
 
     def session_config(self):
         """The :class:`~hclm_lerobot.tasks.session.SessionConfig` this robot runs (validated)."""
-        from hclm_lerobot.tasks.session import SessionConfig
-        from hclm_lerobot.wbc.controller import WBCConfig
+        from hclm_lerobot.tasks.session import SessionConfig, wbc_config
 
         return SessionConfig(
             task=self.task,
@@ -70,6 +69,6 @@ class HCLMDualSimConfig(RobotConfig):
             render_cameras=self.render_cameras,
             admittance=self.admittance,
             demo_noise_m=self.demo_noise_m,
-            wbc=WBCConfig().with_closed_chain(self.closed_chain),
+            wbc=wbc_config(self.qp_fallback),
         )
 

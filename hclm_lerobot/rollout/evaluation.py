@@ -14,12 +14,7 @@ results do not depend on the machine:
 * the next request is issued at ``r + max(n_action_steps - d, d)``: early enough that the next
   chunk arrives just as this one runs out when ``d <= n_action_steps / 2`` (latency hidden), and
   as soon as the thread is free otherwise (then the last action of a chunk is held while waiting);
-* before the first chunk arrives the robots hold their current EE poses;
-* with ``chunk_blend_steps = K > 0`` the first ``K`` actions executed from a new chunk are
-  cross-faded from the previous chunk's own prediction for the same steps (its actions beyond
-  the ``n_action_steps`` it executed): ``a = (1 − w_k) a_prev + w_k a_new``, ``w_k = (k + 1) / (K + 1)``
-  (positions linear, quaternions normalised after aligning signs, grippers the new chunk's), so
-  the targets no longer jump where one chunk hands over to the next.
+* before the first chunk arrives the robots hold their current EE poses.
 
 The main loop waits for the thread only at an arrival step whose chunk is not computed yet (wall
 time); with ``latency_ms = 0`` that is plain synchronous inference.
@@ -41,7 +36,7 @@ from lerobot.configs import PreTrainedConfig
 from lerobot.policies import make_pre_post_processors
 
 from hclm_lerobot.datasets.policy_frame import PolicyFrame, WorldTargets
-from hclm_lerobot.datasets.schema import IMAGE_KEYS, OBS_ENV_STATE, OBS_STATE, POS_SLICES, QUAT_SLICES, STATE_DIM
+from hclm_lerobot.datasets.schema import IMAGE_KEYS, OBS_ENV_STATE, OBS_STATE, STATE_DIM
 from hclm_lerobot.errors import ConfigError, SimulationError
 from hclm_lerobot.policies.hclm_diffusion import HCLMDiffusionConfig  # registers hclm_diffusion and its processor steps
 from hclm_lerobot.policies.hclm_diffusion.modeling_hclm_diffusion import HCLMDiffusionPolicy
@@ -53,7 +48,6 @@ __all__ = [
     "ExpertController",
     "TrialEvents",
     "TrialResult",
-    "blend_chunks",
     "latency_steps",
     "resolve_checkpoint",
     "run_trial",
@@ -158,14 +152,8 @@ class AsyncChunkPolicy:
         latency_ms: artificial inference latency in simulated time [ms].
         device: torch device; None: the checkpoint's if available, else CPU.
         n_action_steps: actions executed per chunk (T_a); None: the checkpoint's.
-        action_smoothing_window: Savitzky-Golay window over each sampled chunk (odd; 1: off);
-            None: the checkpoint's (``HCLMDiffusionConfig.action_smoothing_window``).
-        chunk_blend_steps: K, the actions of a new chunk cross-faded from the previous chunk
-            (module docstring); 0: off. ``n_action_steps + K`` must not exceed the actions a chunk
-            holds from the current observation on, ``horizon - n_obs_steps + 1``.
-        num_action_samples: chunks sampled per request and reduced to one
+        num_action_samples: chunks sampled per request and averaged into one, K
             (``HCLMDiffusionConfig.num_action_samples``); None: the checkpoint's.
-        action_sample_reduction: ``"mean"`` or ``"medoid"``; None: the checkpoint's.
     """
 
     def __init__(
@@ -174,10 +162,7 @@ class AsyncChunkPolicy:
         latency_ms: float = 0.0,
         device: str | None = None,
         n_action_steps: int | None = None,
-        action_smoothing_window: int | None = None,
-        chunk_blend_steps: int = 0,
         num_action_samples: int | None = None,
-        action_sample_reduction: str | None = None,
     ) -> None:
         self.path = resolve_checkpoint(path)
         config = PreTrainedConfig.from_pretrained(self.path)
@@ -188,22 +173,9 @@ class AsyncChunkPolicy:
         config.device = device
         if n_action_steps is not None:  # an inference-time choice; the config's own checks apply (ConfigError)
             config = replace(config, n_action_steps=n_action_steps)
-        if action_smoothing_window is not None:  # inference-time too (ConfigError if not odd / too long)
-            config = replace(config, action_smoothing_window=action_smoothing_window)
         if num_action_samples is not None:  # inference-time (ConfigError if < 1)
             config = replace(config, num_action_samples=num_action_samples)
-        if action_sample_reduction is not None:
-            config = replace(config, action_sample_reduction=action_sample_reduction)
         self.n_action_steps = config.n_action_steps  # executed per chunk
-        self.blend_steps = int(chunk_blend_steps)
-        available = config.horizon - config.n_obs_steps + 1
-        if self.blend_steps < 0 or self.n_action_steps + self.blend_steps > available:
-            raise ConfigError(
-                f"chunk_blend_steps={chunk_blend_steps} must be in [0, {available - self.n_action_steps}]: "
-                f"n_action_steps ({self.n_action_steps}) + K <= horizon - n_obs_steps + 1 = {available}."
-            )
-        if self.blend_steps:  # the model returns the longer chunk; n_action_steps of it are executed
-            config = replace(config, n_action_steps=self.n_action_steps + self.blend_steps)
         self.policy = HCLMDiffusionPolicy.from_pretrained(self.path, config=config)
         self.policy.to(device).eval()
         self.pre, self.post = make_pre_post_processors(
@@ -240,7 +212,6 @@ class AsyncChunkPolicy:
         self._schedule = ChunkSchedule(self.n_action_steps, self.delay)
         self._future: Future | None = None
         self._chunk: tuple[int, np.ndarray] | None = None  # (request step, (n, 16) actions in policy frame)
-        self._prev_tail: tuple[int, np.ndarray] | None = None  # the last chunk in full, for blending
         self._generator = torch.Generator().manual_seed(int(seed))
 
     def _frame_obs(self, obs) -> dict[str, np.ndarray]:
@@ -294,39 +265,11 @@ class AsyncChunkPolicy:
         self.stats.wait_ms += 1000.0 * (time.perf_counter() - t0)
         self.stats.inference_ms.append(compute_ms)
         r = self._schedule.arrived()
-        if self.blend_steps:
-            full = actions
-            if self._prev_tail is not None:
-                actions = blend_chunks(self._prev_tail, (r, full), r + self.delay, self.blend_steps)
-            self._prev_tail = (r, full)
         self._chunk = (r, actions[: self.n_action_steps])
         self._future = None
 
     def close(self) -> None:
         self._executor.shutdown(wait=True, cancel_futures=True)
-
-
-def blend_chunks(prev: tuple[int, np.ndarray], new: tuple[int, np.ndarray], first_step: int, k: int) -> np.ndarray:
-    """The new chunk with its actions for steps ``first_step .. first_step + k - 1`` cross-faded
-    from the previous chunk's (see the module docstring); chunks are ``(request step, (n, 16))``,
-    action ``j`` of a chunk requested at ``r`` being the target of step ``r + j``. Steps the
-    previous chunk does not reach keep the new chunk's action."""
-    (r_prev, a_prev), (r_new, a_new) = prev, new
-    out = np.array(a_new, dtype=np.float64, copy=True)
-    for m in range(k):
-        step = first_step + m
-        j, i = step - r_new, step - r_prev
-        if not (0 <= j < len(out) and 0 <= i < len(a_prev)):
-            continue
-        w = (m + 1) / (k + 1)
-        old = a_prev[i]
-        for sl in POS_SLICES:
-            out[j, sl] = (1.0 - w) * old[sl] + w * out[j, sl]
-        for sl in QUAT_SLICES:
-            q_old = old[sl] if float(np.dot(old[sl], out[j, sl])) >= 0.0 else -old[sl]
-            q = (1.0 - w) * q_old + w * out[j, sl]
-            out[j, sl] = q / np.linalg.norm(q)
-    return out
 
 
 class TrialEvents:

@@ -102,7 +102,7 @@ class RecorderConfig:
     push_to_hub: bool = False
     lowpass_cutoff_hz: float = LOWPASS_CUTOFF_HZ
     demo_noise_m: float = 0.0  # DART execution noise [m] (tasks.session); the actions stay the expert's
-    closed_chain: str = "compliant"  # WBCConfig.with_closed_chain preset
+    qp_fallback: str | None = None  # WBCConfig.qp_fallback; None: the controller's default
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
@@ -133,7 +133,7 @@ class RecorderConfig:
             render_cameras=self.use_images,
             reset_on_record_announcement=False,
             demo_noise_m=self.demo_noise_m,
-            closed_chain=self.closed_chain,
+            qp_fallback=self.qp_fallback,
         )
 
     def lowpass(self, fps: int) -> LowPassConfig:

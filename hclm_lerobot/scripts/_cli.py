@@ -1,10 +1,25 @@
-"""Shared CLI plumbing: every entry point prints one JSON object as its last stdout line with --json."""
+"""Shared CLI plumbing of the ``hclm-*`` entry points.
+
+* the options several commands take, each declared once here: :func:`add_sim_options`
+  (``--locomotion``), :func:`add_controller_options` (``--qp-fallback``) and :func:`add_json_option`;
+  :func:`wbc_config` turns the parsed controller options into a ``WBCConfig``;
+* :func:`emit`: with ``--json`` every command prints one JSON object as its last stdout line;
+* :func:`progress`: the one progress bar of a run, on stderr.
+
+The parsers import nothing heavy (``--help`` is instant); the allowed values are checked by the
+configs they build (``SessionConfig``, ``WBCConfig``), whose ``ConfigError`` names them.
+"""
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 from typing import Any
+
+from hclm_lerobot.viz.progress import progress
+
+__all__ = ["add_controller_options", "add_json_option", "add_sim_options", "emit", "progress", "wbc_config"]
 
 import numpy as np
 
@@ -27,15 +42,30 @@ def emit(result: dict, as_json: bool) -> None:
     sys.stdout.flush()
 
 
-def progress(iterable=None, **kwargs: Any):
-    """A ``tqdm`` bar on stderr that also reports when stderr is a log file, not a terminal.
+def add_sim_options(parser: argparse.ArgumentParser) -> None:
+    """``--locomotion``: how the bases move (``SessionConfig.locomotion``)."""
+    group = parser.add_argument_group("simulation")
+    group.add_argument("--locomotion", default="legged",
+                       help="legged (the trained Go2 walking policy, default) or ideal (bases follow the commanded twist exactly)")
 
-    (``tqdm(disable=None)`` switches itself off without a TTY, so a long run redirected to a file
-    printed nothing until its end.) Off a terminal it redraws at most every 10 s.
-    """
-    from tqdm import tqdm
 
-    kwargs.setdefault("file", sys.stderr)
-    if not kwargs["file"].isatty():
-        kwargs.setdefault("mininterval", 10.0)
-    return tqdm(iterable, **kwargs)
+def add_controller_options(parser: argparse.ArgumentParser) -> None:
+    """``--qp-fallback``: the whole-body controller's options a user picks (``WBCConfig``)."""
+    group = parser.add_argument_group("whole-body controller")
+    group.add_argument("--qp-fallback", default=None,
+                       help="a tick whose velocity QP stays infeasible without the base band: hold (zero base twist, arm "
+                            "targets kept; default) or relax (the QP with slack-softened rows) (WBCConfig.qp_fallback)")
+
+
+def add_json_option(parser: argparse.ArgumentParser) -> None:
+    """``--json``: print one JSON object as the last stdout line."""
+    parser.add_argument("--json", action="store_true", help="print one JSON object as the last stdout line")
+
+
+def wbc_config(args: argparse.Namespace):
+    """The ``WBCConfig`` of the parsed controller options (:func:`add_controller_options`); ConfigError
+    names a bad value."""
+    from hclm_lerobot.tasks.session import wbc_config as make
+
+    return make(getattr(args, "qp_fallback", None))
+

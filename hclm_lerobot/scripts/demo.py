@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hclm_lerobot.scripts._cli import emit, progress
+from hclm_lerobot.scripts._cli import add_controller_options, add_json_option, add_sim_options, emit, progress, wbc_config
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -24,17 +24,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--task", default="handover_kitchen", help="scenario name (default: handover_kitchen)")
     p.add_argument("--orientation", default="nominal", help="nominal or arbitrary")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--locomotion", default="legged", help="legged (trained Go2 policy) or ideal")
     p.add_argument("--video-every", type=int, default=1, help="write every k-th 20 Hz step to the video")
     p.add_argument("--no-video", action="store_true")
     p.add_argument("--no-rerun", action="store_true")
-    p.add_argument("--no-qp-band-release", dest="qp_band_release", action="store_false",
-                   help="an infeasible velocity QP goes straight to --qp-fallback (the controller before session 15)")
-    p.add_argument("--qp-fallback", choices=("hold", "relax"), default="hold",  # = wbc.controller.QP_FALLBACKS (tested)
-                   help="a tick whose velocity QP is infeasible: hold, or solve it with slack-relaxed rows")
-    p.add_argument("--closed-chain", choices=("compliant", "stiff"), default="compliant",  # = wbc.controller.CLOSED_CHAINS (tested)
-                   help="closed-chain controller: compliant (soft joints + fast admittance, default) or stiff (before session 10)")
-    p.add_argument("--json", action="store_true", help="print one JSON object as the last stdout line")
+    add_sim_options(p)
+    add_controller_options(p)
+    add_json_option(p)
     return p
 
 
@@ -42,10 +37,9 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from hclm_lerobot.tasks.session import Session, SessionConfig
     from hclm_lerobot.viz.video import VideoWriter, compose_frame
-    from hclm_lerobot.wbc.controller import WBCConfig
 
     session = Session(SessionConfig(task=args.task, orientation=args.orientation, seed=args.seed, locomotion=args.locomotion,
-                                    wbc=WBCConfig(qp_fallback=args.qp_fallback, qp_release_band=args.qp_band_release).with_closed_chain(args.closed_chain)))
+                                    wbc=wbc_config(args)))
     out_dir = args.output_dir
     out_dir.mkdir(parents=True, exist_ok=True)
     video_path = out_dir / "demo.mp4"
@@ -98,8 +92,7 @@ def main(argv: list[str] | None = None) -> int:
         "wbc_tick_ms_median": round(float(np.median([t.reactive_ms for t in ticks])), 3) if ticks else None,
         "mpc_failures": session.controller.stats["mpc_failures"],
         "qp_failures": session.controller.stats["qp_failures"],
-        "qp_fallback": args.qp_fallback,
-        "closed_chain": args.closed_chain,
+        "qp_fallback": session.controller.config.qp_fallback,
         "qp_band_released": session.controller.stats["qp_band_released"],
         "qp_relaxed": session.controller.stats["qp_relaxed"],
         "qp_relax_violation_max": session.controller.stats["qp_relax_violation_max"],

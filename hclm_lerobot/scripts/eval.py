@@ -11,8 +11,8 @@ whole-body controller. ``--latency-ms L`` delays every chunk by ceil(L / 50 ms) 
 The policy's frame (BW or W) comes from its config; ``--frame`` must agree with it when given.
 With --json the last stdout line is one JSON object:
 {"task", "orientation", "frame", "policy", "trials", "successes", "success_rate", "failures", "seeds", ...,
- "qp_fallback", "qp_band_release", "qp_failures", "qp_band_released", "qp_relaxed" (velocity-QP solves that failed /
- were solved without the base band / were rescued by the relaxed QP), "closed_chain",
+ "qp_fallback", "qp_failures", "qp_band_released", "qp_relaxed" (velocity-QP solves that failed /
+ were solved without the base band / were rescued by the relaxed QP),
  "trial_details": [per trial: seed, success, reason, closes, prop_shift_before_grasp_m, longest_still_s, qp_failures, qp_band_released,
  qp_relaxed],
  "failure_modes": {"missed_grasp", "prop_knocked_before_grasp", "slipped", "stalled"}}  (counts over failed trials)
@@ -25,7 +25,6 @@ Example:
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from collections import Counter
 from pathlib import Path
@@ -33,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from hclm_lerobot.errors import HclmError
-from hclm_lerobot.scripts._cli import emit
+from hclm_lerobot.scripts._cli import add_controller_options, add_json_option, add_sim_options, emit, progress, wbc_config
 
 EXPERT = "expert"
 DEFAULT_CAMERA_SIZE = 128  # [px], as recorded by default
@@ -47,47 +46,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", default=EXPERT, help="'expert' or a checkpoint folder")
     p.add_argument("--trials", type=int, default=20, help="number of trials (trial k: seed SEED + k)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--locomotion", choices=("legged", "ideal"), default="legged")
     p.add_argument("--latency-ms", type=float, default=0.0, help="artificial inference latency [ms, simulated time]")
     p.add_argument("--n-action-steps", type=int, default=None, help="actions executed per chunk, T_a (default: the policy's)")
-    p.add_argument(
-        "--action-smoothing",
-        type=int,
-        default=None,
-        help="Savitzky-Golay window over each sampled chunk, odd (1: off; default: the policy's)",
-    )
-    p.add_argument(
-        "--chunk-blend",
-        type=int,
-        default=0,
-        help="cross-fade the first K actions of each new chunk from the previous chunk's (0: off)",
-    )
-    p.add_argument(
-        "--samples",
-        type=int,
-        default=None,
-        help="chunks sampled per inference and reduced to one, K (1: off; default: the policy's)",
-    )
-    p.add_argument(
-        "--sample-reduction",
-        choices=("mean", "medoid"),  # = SAMPLE_REDUCTIONS (kept literal: no torch import here; tested)
-        default=None,
-        help="how the K chunks become one (default: the policy's; mean)",
-    )
+    p.add_argument("--samples", type=int, default=None,
+                   help="chunks sampled per inference and averaged into one, K (1: a single sample; default: the policy's)")
     p.add_argument("--max-steps", type=int, default=None, help="end each trial after this many 20 Hz steps (a failure: max_steps)")
     p.add_argument("--camera-size", type=int, default=None, help="wrist image size [px] (default: the policy's; 128)")
     p.add_argument("--device", default=None, help="torch device for the policy (default: the checkpoint's if available, else cpu)")
     p.add_argument("--rerun", type=Path, default=None, help="write a rerun recording (.rrd) of all trials")
-    p.add_argument("--qp-fallback", choices=("hold", "relax"), default="hold",  # = wbc.controller.QP_FALLBACKS (tested)
-                   help="a tick whose velocity QP is infeasible even without the base band: hold, or solve it with slack-relaxed rows")
-    p.add_argument("--no-qp-band-release", dest="qp_band_release", action="store_false",
-                   help="an infeasible velocity QP goes straight to --qp-fallback, not first re-solved without the base band "
-                        "(WBCConfig.qp_release_band; the controller before session 15)")
-    p.add_argument("--closed-chain", choices=("compliant", "stiff"), default="compliant",  # = wbc.controller.CLOSED_CHAINS (tested)
-                   help="closed-chain controller: compliant (soft joints + fast admittance, default) or stiff (before session 10)")
     p.add_argument("--no-native-ccd", dest="native_ccd", action="store_false",
                    help="collide convex pairs with libccd instead of MuJoCo's native collider (SceneConfig.native_ccd)")
-    p.add_argument("--json", action="store_true", help="print one JSON object as the last stdout line")
+    add_sim_options(p)
+    add_controller_options(p)
+    add_json_option(p)
     return p
 
 
@@ -105,14 +76,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.max_steps is not None and args.max_steps < 1:
         parser.error(f"--max-steps must be >= 1, got {args.max_steps}")
 
-    from tqdm import tqdm
-
     from hclm_lerobot.rollout.evaluation import AsyncChunkPolicy, ExpertController, latency_steps, run_trial
     from hclm_lerobot.tasks.session import Session, SessionConfig
-    from hclm_lerobot.wbc.controller import WBCConfig
 
     try:
         delay = latency_steps(args.latency_ms)
+        wbc = wbc_config(args)
         SessionConfig(task=args.task, orientation=args.orientation, locomotion=args.locomotion)  # validates names
         size = args.camera_size or DEFAULT_CAMERA_SIZE
         camera_hw = (size, size)  # rendered for --rerun, or for a policy with cameras
@@ -125,10 +94,7 @@ def main(argv: list[str] | None = None) -> int:
                 latency_ms=args.latency_ms,
                 device=args.device,
                 n_action_steps=args.n_action_steps,
-                action_smoothing_window=args.action_smoothing,
-                chunk_blend_steps=args.chunk_blend,
                 num_action_samples=args.samples,
-                action_sample_reduction=args.sample_reduction,
             )
             frame = controller.frame.name
             if args.frame is not None and args.frame != frame:
@@ -154,14 +120,14 @@ def main(argv: list[str] | None = None) -> int:
             camera_height=camera_hw[0],
             camera_width=camera_hw[1],
             render_cameras=controller.needs_images or logger is not None,
-            wbc=WBCConfig(qp_fallback=args.qp_fallback, qp_release_band=args.qp_band_release).with_closed_chain(args.closed_chain),
+            wbc=wbc,
             native_ccd=args.native_ccd,
         )
     )
     start = time.perf_counter()
     results = []
     try:
-        bar = tqdm(range(args.trials), desc="hclm-eval", unit="trial", file=sys.stderr)
+        bar = progress(range(args.trials), desc="hclm-eval", unit="trial")
         for k in bar:
             seed = args.seed + k
             results.append(run_trial(session, controller, seed, args.max_steps, logger, log_prefix=f"trial_{k}"))
@@ -185,18 +151,13 @@ def main(argv: list[str] | None = None) -> int:
         "seeds": [r.seed for r in results],
         "locomotion": args.locomotion,
         "latency_ms": args.latency_ms,
-        "qp_fallback": args.qp_fallback,
-        "qp_band_release": args.qp_band_release,
-        "closed_chain": args.closed_chain,
+        "qp_fallback": wbc.qp_fallback,
         "native_ccd": args.native_ccd,
         "qp_failures": sum((r.events or {}).get("qp_failures", 0) for r in results),
         "qp_band_released": sum((r.events or {}).get("qp_band_released", 0) for r in results),
         "qp_relaxed": sum((r.events or {}).get("qp_relaxed", 0) for r in results),
         "n_action_steps": controller.n_action_steps if args.policy != EXPERT else None,
-        "chunk_blend_steps": controller.blend_steps if args.policy != EXPERT else None,
         "num_action_samples": controller.config.num_action_samples if args.policy != EXPERT else None,
-        "action_sample_reduction": controller.config.action_sample_reduction if args.policy != EXPERT else None,
-        "action_smoothing_window": controller.config.action_smoothing_window if args.policy != EXPERT else None,
         "latency_steps": delay,
         "steps": [r.steps for r in results],
         "wall_s": round(time.perf_counter() - start, 3),

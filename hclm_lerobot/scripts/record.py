@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 
 from hclm_lerobot.errors import HclmError
-from hclm_lerobot.scripts._cli import emit
+from hclm_lerobot.scripts._cli import add_controller_options, add_json_option, add_sim_options, emit
 
 INTERRUPTED_EXIT_CODE = 130  # the shell's convention for SIGINT
 
@@ -34,7 +34,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the first episode")
     p.add_argument("--video", action=argparse.BooleanOptionalAction, default=True, help="store wrist cameras as MP4 (else PNG)")
     p.add_argument("--camera-size", type=int, default=128, help="wrist image height = width [px]")
-    p.add_argument("--locomotion", default="legged", help="legged (trained Go2 policy) or ideal")
     p.add_argument("--no-images", action="store_true", help="record no wrist images (state + environment state only)")
     p.add_argument("--keep-failures", action="store_true", help="also keep unsuccessful episodes")
     p.add_argument("--until-kept", type=int, default=None, metavar="N",
@@ -43,9 +42,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--demo-noise-m", type=float, default=0.0,
                    help="DART: execution noise on the expert's approaches [m, per-axis std]; actions stay the expert's")
     p.add_argument("--push-to-hub", action="store_true", help="upload the dataset with LeRobotDataset.push_to_hub()")
-    p.add_argument("--closed-chain", choices=("compliant", "stiff"), default="compliant",  # = wbc.controller.CLOSED_CHAINS (tested)
-                   help="closed-chain controller: compliant (soft joints + fast admittance, default) or stiff (before session 10)")
-    p.add_argument("--json", action="store_true", help="print one JSON object as the last stdout line")
+    add_sim_options(p)
+    add_controller_options(p)
+    add_json_option(p)
     return p
 
 
@@ -71,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
             until_kept=args.until_kept,
             push_to_hub=args.push_to_hub,
             demo_noise_m=args.demo_noise_m,
-            closed_chain=args.closed_chain,
+            qp_fallback=args.qp_fallback,
         )
     except HclmError as exc:
         parser.error(str(exc))

@@ -45,6 +45,12 @@ POLICY_SUCCESS_HOLD_S = 1.0  # a non-expert episode succeeds once the success te
 DEMO_NOISE_STREAM = 0xDA27  # second seed word of the demonstration-noise generator
 
 
+def wbc_config(qp_fallback: str | None = None) -> WBCConfig:
+    """The whole-body controller's config with the options a user picks (None: the default);
+    ConfigError names a bad value."""
+    return WBCConfig() if qp_fallback is None else WBCConfig(qp_fallback=qp_fallback)
+
+
 def policy_rate_hz() -> int:
     """The policy/dataset rate [Hz]: one action per whole-body-controller waypoint period."""
     return round(1.0 / WBCConfig().waypoint_dt_s)

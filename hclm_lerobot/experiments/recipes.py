@@ -1,0 +1,117 @@
+"""The Table I recipe of each scenario: how its demonstrations are recorded and its policies trained.
+
+``hclm-experiment table1`` reads :data:`TABLE1_RECIPES`, so the command with no tuning options
+reproduces docs/RESULTS.md's Table I. Every recipe is state-only: the policy sees both robots' EE
+poses and grippers and the props' poses (``use_images=False``, ``use_env_state=True``), trained in
+memory on the CPU. ``source`` names the RESULTS section that measured it.
+
+Per scenario (the rest is shared: 50 kept legged DART demonstrations at σ = 0.015 m, the wide
+U-Net ``down_dims (128, 256)`` with a 64-wide step embedding, batch 64, learning rate 2·10⁻⁴
+with a cosine schedule and 500 warm-up steps, the ``sample`` target, EMA weights):
+
+* carrying: 8 000 steps, a 2-step observation window, training seed 0;
+* packing: 8 000 steps, a 2-step window, training seeds 0 and 1 (its cells depend on the
+  training seed, so both trainings are evaluated and reported);
+* handover_kitchen, handover_warehouse: 14 000 steps, an 8-step window, training seed 0 (for a
+  state-only policy the two handovers record identical episodes: only distant decoration differs).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from hclm_lerobot.errors import ConfigError
+
+__all__ = ["TABLE1_EVAL_SEED_OFFSET", "TABLE1_RECIPES", "TABLE1_TRIALS", "Table1Recipe", "recipe_for"]
+
+TABLE1_TRIALS = 20  # evaluation trials per cell
+TABLE1_EVAL_SEED_OFFSET = 1000  # evaluation seeds: seed + 1000 .. (unseen by the recording's seeds 0 ..)
+MAX_WARMUP_STEPS = 500
+
+
+@dataclass(frozen=True)
+class Table1Recipe:
+    """One scenario's demonstrations and training (see the module docstring for the values)."""
+
+    source: str  # the docs/RESULTS.md section whose figures this recipe produced
+    demos: int = 50  # kept (successful) demonstrations
+    demo_noise_m: float = 0.015  # DART execution noise on the expert's approaches [m, per-axis std]
+    train_steps: int = 8000
+    n_obs_steps: int = 2
+    down_dims: tuple[int, ...] = (128, 256)
+    step_embed_dim: int = 64
+    train_seeds: tuple[int, ...] = (0,)
+    batch_size: int = 64
+    lr: float = 2e-4
+    prediction_type: str = "sample"
+    use_ema: bool = True
+    use_images: bool = False
+    use_env_state: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("demos", "train_steps", "n_obs_steps", "step_embed_dim", "batch_size"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"Table1Recipe.{name}={getattr(self, name)!r} must be >= 1.")
+        if not self.down_dims or any(d < 1 for d in self.down_dims):
+            raise ConfigError(f"Table1Recipe.down_dims={self.down_dims!r}: give one or more widths >= 1.")
+        if not self.train_seeds or len(set(self.train_seeds)) != len(self.train_seeds):
+            raise ConfigError(f"Table1Recipe.train_seeds={self.train_seeds!r}: give one or more distinct seeds.")
+        if not self.demo_noise_m >= 0:
+            raise ConfigError(f"Table1Recipe.demo_noise_m={self.demo_noise_m!r} must be >= 0 m.")
+        if not self.lr > 0:
+            raise ConfigError(f"Table1Recipe.lr={self.lr!r} must be > 0.")
+        if self.prediction_type not in ("epsilon", "sample"):
+            raise ConfigError(f"Table1Recipe.prediction_type={self.prediction_type!r} must be 'epsilon' or 'sample'.")
+        if not (self.use_images or self.use_env_state):
+            raise ConfigError("Table1Recipe: a policy needs images or the environment state (both are off).")
+
+    @property
+    def warmup_steps(self) -> int:
+        """Learning-rate warm-up: ``min(500, train_steps // 10)``."""
+        return min(MAX_WARMUP_STEPS, self.train_steps // 10)
+
+    def train_argv(self, seed: int) -> list[str]:
+        """The recipe as ``hclm-train`` (``lerobot-train``) options, for the training with ``seed``."""
+        flag = {True: "true", False: "false"}
+        return [
+            f"--steps={self.train_steps}", f"--batch_size={self.batch_size}", f"--seed={seed}",
+            f"--save_freq={self.train_steps}",
+            f"--policy.use_images={flag[self.use_images]}", f"--policy.use_env_state={flag[self.use_env_state]}",
+            f"--policy.n_obs_steps={self.n_obs_steps}",
+            f"--policy.down_dims=[{','.join(map(str, self.down_dims))}]",
+            f"--policy.diffusion_step_embed_dim={self.step_embed_dim}",
+            f"--policy.scheduler_warmup_steps={self.warmup_steps}",
+            f"--policy.prediction_type={self.prediction_type}", f"--policy.optimizer_lr={self.lr}",
+            f"--policy.use_ema={flag[self.use_ema]}",
+        ]
+
+    def record_argv(self) -> list[str]:
+        """The recipe as ``hclm-record`` options (the demonstrations; ``--episodes`` caps the attempts)."""
+        return ["--episodes", str(demo_attempts(self.demos)), "--until-kept", str(self.demos),
+                "--demo-noise-m", str(self.demo_noise_m), *([] if self.use_images else ["--no-images", "--no-video"])]
+
+
+def demo_attempts(demos: int) -> int:
+    """Seeds a recording may try for ``demos`` successful demonstrations: ``ceil(1.25 demos)``.
+
+    The recording stops at the ``demos``-th success (``hclm-record --until-kept``), so a task whose
+    expert drops a few episodes still gets its demonstrations, from the first successful seeds.
+    """
+    return -(-5 * demos // 4)
+
+
+_HANDOVER = Table1Recipe(source="docs/RESULTS.md §3.11", train_steps=14000, n_obs_steps=8)
+TABLE1_RECIPES: dict[str, Table1Recipe] = {
+    "carrying": Table1Recipe(source="docs/RESULTS.md §3.10"),
+    "packing": Table1Recipe(source="docs/RESULTS.md §3.13", train_seeds=(0, 1)),
+    "handover_kitchen": _HANDOVER,
+    "handover_warehouse": _HANDOVER,
+}
+
+
+def recipe_for(task: str) -> Table1Recipe:
+    """The Table I recipe of ``task`` (ConfigError naming the scenarios that have one)."""
+    try:
+        return TABLE1_RECIPES[task]
+    except KeyError:
+        raise ConfigError(f"no Table I recipe for task {task!r}; recipes: {sorted(TABLE1_RECIPES)}") from None
