@@ -55,7 +55,7 @@ class SceneConfig:
     # centre of mass is off the geom's centre fall through another cylinder when the two lie
     # crosswise: the bottle (its cap moves the centre of mass 3.9 mm up the axis) toppled onto a
     # round table top sinks 0.26–0.51 m into it and is thrown off at 4.6–8.6 m/s
-    # (tests/test_contact_physics.py, docs/analysis/collider_drop.py). False: the libccd collider (mjDSBL_NATIVECCD), with which it
+    # (tests/test_contact_physics.py). False: the libccd collider (mjDSBL_NATIVECCD), with which it
     # rests on the top. Upright props, grasps (box fingers) and the rod (one capsule, centre of mass on it) are unaffected;
     # the default stays True because every recorded figure and checkpoint ran with it.
     native_ccd: bool = True
