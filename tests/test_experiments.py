@@ -57,7 +57,7 @@ def test_obstacle_quick(tmp_path):
 
 def test_compliance_quick(tmp_path):
     """Drift while carrying: internal force is measured with and without admittance, and the
-    admittance lowers its peak (legged, seed 0: about 9 N with it, docs/RESULTS.md §6)."""
+    admittance lowers its peak (legged, seed 0; docs/RESULTS.md §5)."""
     res = _run(["compliance"], tmp_path)
     runs = {r["admittance"]: r["peak_internal_force_n"] for r in res["runs"]}
     assert set(runs) == {True, False} and runs[False] > runs[True]
@@ -234,7 +234,7 @@ def test_table1_runs_each_scenarios_recipe_by_default(monkeypatch, tmp_path):
     for argv in trains:
         by_task.setdefault(_flag(argv, "--dataset.repo_id").removeprefix("local/hclm_"), []).append(argv)
     assert set(by_task) == {"carrying", "packing", "handover_kitchen", "handover_warehouse"}
-    expected = {  # task: (steps, n_obs_steps, training seeds), as docs/RESULTS.md §3.10, §3.11, §3.13
+    expected = {  # task: (steps, n_obs_steps, training seeds), as docs/RESULTS.md §2.2
         "carrying": (8000, 2, ["0"]), "packing": (8000, 2, ["0", "1"]),
         "handover_kitchen": (14000, 8, ["0"]), "handover_warehouse": (14000, 8, ["0"]),
     }

@@ -2,13 +2,13 @@
 
 MuJoCo's soft friction lets a contact slip at a rate that grows with the constraint's time
 constant τ (the slip velocity is ∝ τ·R·f for a load f well inside the cone). Packing's container
-hangs 0.11 m off its handle; with the default contact mix (τ ≈ 12 ms between the 4 ms pads and a
-20 ms prop) a grip whose target jitters by 2 mm per 50 ms step (a diffusion policy's hold) let the
-handle slide along the pads at ≈ 1 mm/s on the legged robots, and A dropped the container 30–50 s
-into an episode (docs/RESULTS.md §3.13). The handle's contacts now use τ = 2 ms
+hangs 0.11 m off its handle; with MuJoCo's default contact mix (τ ≈ 12 ms between the 4 ms pads
+and a 20 ms prop) a grip whose target jitters by 2 mm per 50 ms step (a diffusion policy's hold)
+lets the handle slide along the pads at ≈ 1 mm/s on the legged robots, and A drops the container
+30–50 s into an episode (docs/RESULTS.md §2.4). The handle's contacts use τ = 2 ms
 (``arena.CONTAINER_HANDLE_SOLREF``). Checked here on the ideal base (no gait), 10 s of jitter: the
 in-plane slip (along the pads and along the handle; the squeeze axis is the finger servos'
-compliance, not slip) stays under 2 mm, and the old mix, restored on the same model, slips over
+compliance, not slip) stays under 2 mm, and the default mix, set on the same model, slips over
 3× as far.
 """
 
@@ -22,11 +22,11 @@ HOLD_S = 10.0
 JITTER_M = 0.002
 
 
-def _jittered_hold_slip(old_mix: bool) -> float:
+def _jittered_hold_slip(default_mix: bool) -> float:
     """In-plane slip [m] of the handle in A's gripper after HOLD_S of jittered hold at P."""
     s = Session(SessionConfig(task="packing", locomotion="ideal", render_cameras=False))
     m, d = s.scene.model, s.scene.data
-    if old_mix:  # the handle as every other prop geom: default solref / solimp, equal mix weight
+    if default_mix:  # the handle as every other prop geom: default solref / solimp, equal mix weight
         g = m.geom("container_handle").id
         m.geom_solref[g] = (0.02, 1.0)
         m.geom_solimp[g][:3] = (0.9, 0.95, 0.001)
@@ -54,6 +54,6 @@ def _jittered_hold_slip(old_mix: bool) -> float:
 
 
 def test_held_container_does_not_creep_out_of_a_jittering_grip():
-    stiff, old = _jittered_hold_slip(False), _jittered_hold_slip(True)
+    stiff, default = _jittered_hold_slip(False), _jittered_hold_slip(True)
     assert stiff < 0.002, stiff
-    assert old > 3 * stiff, (old, stiff)
+    assert default > 3 * stiff, (default, stiff)

@@ -3,7 +3,8 @@
 ``hclm-experiment table1`` reads :data:`TABLE1_RECIPES`, so the command with no tuning options
 reproduces docs/RESULTS.md's Table I. Every recipe is state-only: the policy sees both robots' EE
 poses and grippers and the props' poses (``use_images=False``, ``use_env_state=True``), trained in
-memory on the CPU. ``source`` names the RESULTS section that measured it.
+memory on the CPU: the privileged ablation of docs/RESULTS.md §2.2, whose cells these recipes
+produced (``source``; §2.4 says why each choice is what it is).
 
 Per scenario (the rest is shared: 50 kept legged DART demonstrations at σ = 0.015 m, the wide
 U-Net ``down_dims (128, 256)`` with a 64-wide step embedding, batch 64, learning rate 2·10⁻⁴
@@ -100,10 +101,10 @@ def demo_attempts(demos: int) -> int:
     return -(-5 * demos // 4)
 
 
-_HANDOVER = Table1Recipe(source="docs/RESULTS.md §3.11", train_steps=14000, n_obs_steps=8)
+_HANDOVER = Table1Recipe(source="docs/RESULTS.md §2.2", train_steps=14000, n_obs_steps=8)
 TABLE1_RECIPES: dict[str, Table1Recipe] = {
-    "carrying": Table1Recipe(source="docs/RESULTS.md §3.10"),
-    "packing": Table1Recipe(source="docs/RESULTS.md §3.13", train_seeds=(0, 1)),
+    "carrying": Table1Recipe(source="docs/RESULTS.md §2.2"),
+    "packing": Table1Recipe(source="docs/RESULTS.md §2.2", train_seeds=(0, 1)),
     "handover_kitchen": _HANDOVER,
     "handover_warehouse": _HANDOVER,
 }

@@ -37,7 +37,7 @@ HOLD_POINT = np.array([0.5, 1.0, 0.62])
 # A's EE stops this far past the handle's axis [m], so the handle sits this far behind the EE site,
 # towards the finger root: a policy that closes 1-2 cm short of the demonstrated pose still has the
 # handle between the pads (with the handle at the EE site, 2 cm inside the fingertips, such closes put
-# it at the tip's edge, and the squeeze pushed it out within 15-45 s: docs/RESULTS.md §3.13). Bounded
+# it at the tip's edge, and the squeeze pushes it out within 15-45 s: docs/RESULTS.md §2.4). Bounded
 # by the wall: the fingertips end FINGERTIP_BEYOND_EE_M + depth past the handle's axis, the wall
 # CONTAINER_HANDLE_OFFSET_M - CONTAINER_HALF_INNER_M - CONTAINER_WALL_M = 3.9 cm.
 HANDLE_GRASP_DEPTH_M = 0.01
