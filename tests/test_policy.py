@@ -25,6 +25,7 @@ from lerobot.datasets.factory import resolve_delta_timestamps
 from lerobot.lerobot_types import TransitionKey
 from lerobot.policies import get_policy_class, make_policy, make_pre_post_processors
 from lerobot.processor.converters import batch_to_transition
+from lerobot.utils.constants import OBS_IMAGES
 
 from hclm_lerobot.datasets import schema
 from hclm_lerobot.errors import ConfigError, DatasetError
@@ -219,7 +220,7 @@ def test_registered_and_found_by_naming_convention():
     pre, post = make_pre_post_processors(cfg)  # make_hclm_diffusion_pre_post_processors, by name
     assert any(isinstance(step, HCLMSelectFrameProcessorStep) for step in pre.steps)
     assert cfg.noise_scheduler_type == "DDIM" and cfg.num_inference_steps == 10
-    assert cfg.num_action_samples == 8 and cfg.action_sample_reduction == "mean" and cfg.translation_augmentation_m == 0.0
+    assert cfg.num_action_samples == 8
     assert cfg.pretrained_backbone_weights is None and cfg.use_group_norm
     assert cfg.drop_n_last_frames == cfg.horizon - cfg.n_action_steps - cfg.n_obs_steps + 1
 
@@ -238,17 +239,9 @@ def test_registered_and_found_by_naming_convention():
         {"prediction_type": "velocity"},
         {"relative_position_scale_m": 0.0},
         {"relative_position_scale_m": float("nan")},
-        {"action_smoothing_window": 4},  # even
-        {"action_smoothing_window": 0},
-        {"action_smoothing_window": 17},  # > horizon
-        {"action_smoothing_window": 5, "action_smoothing_order": 5},  # order >= window
         {"ema_power": 0.0},
         {"ema_max_decay": 1.0},
         {"num_action_samples": 0},
-        {"action_sample_reduction": "median"},
-        {"translation_augmentation_m": -0.1},
-        {"translation_augmentation_m": float("nan")},
-        {"translation_augmentation_m": 0.1, "relative_actions": False},
     ],
 )
 def test_invalid_config_raises(kwargs):
@@ -447,76 +440,33 @@ def test_absolute_parametrisation_still_available(meta, batch):
     _assert_valid_actions(post(policy.select_action(pre(_current_observation(batch, 0)))))
 
 
-# --- Chunk smoothing ------------------------------------------------------------------------------
-@pytest.mark.parametrize(("window", "order"), [(5, 2), (7, 2), (9, 3), (15, 4)])
-def test_savgol_matrix_is_scipys_savgol_filter(window, order):
-    from scipy.signal import savgol_filter
-
-    from hclm_lerobot.policies.hclm_diffusion.modeling_hclm_diffusion import savgol_matrix
-
-    S = savgol_matrix(16, window, order)
-    x = np.random.default_rng(window).standard_normal((16, 3))
-    np.testing.assert_allclose(S @ x, savgol_filter(x, window, order, axis=0, mode="interp"), atol=1e-9)
-    t = np.arange(16.0)
-    poly = 0.3 - 0.2 * t + 0.05 * t**order  # degree <= order: passes unchanged, ends included
-    np.testing.assert_allclose(S @ poly, poly, atol=1e-9)
-    np.testing.assert_array_equal(savgol_matrix(16, 1, 0), np.eye(16))
-
-
-def test_smoothed_chunk_is_the_filtered_raw_sample_with_grippers_untouched(meta, batch):
-    """generate_actions = slice(to_absolute(S x)) for positions/quaternions of the raw sample x
-    (scipy's filter as the reference); the gripper entries are the raw ones."""
-    from scipy.signal import savgol_filter
-
-    cfg, policy, pre, _ = _policy_and_processors(meta, use_images=False, action_smoothing_window=7)
-    policy.eval()
-    model = policy.diffusion
-    processed = pre(dict(batch))
-    noise = torch.randn(processed[schema.OBS_STATE].shape[0], cfg.horizon, 16, generator=torch.Generator().manual_seed(3))
-    with torch.no_grad():
-        got = model.generate_actions(processed, noise=noise.clone())
-        raw = model.conditional_sample(noise.shape[0], global_cond=model._prepare_global_conditioning(processed), noise=noise.clone())
-    ref = raw.double().numpy().copy()
-    keep = [i for i in range(16) if i not in schema.GRIPPER_INDICES]
-    ref[..., keep] = savgol_filter(ref[..., keep], 7, cfg.action_smoothing_order, axis=1, mode="interp")
-    start = cfg.n_obs_steps - 1
-    ref = torch.from_numpy(ref[:, start : start + cfg.n_action_steps]).float()
-    expected = model.to_absolute(ref, processed[schema.OBS_STATE])
-    torch.testing.assert_close(got, expected, atol=1e-5, rtol=0)
-    grip = list(schema.GRIPPER_INDICES)
-    torch.testing.assert_close(got[..., grip], raw[:, start : start + cfg.n_action_steps][..., grip], atol=0, rtol=0)
-    assert not torch.allclose(got[..., keep], model.to_absolute(raw, processed[schema.OBS_STATE])[:, start : start + cfg.n_action_steps][..., keep])
-
-
 # --- Consensus over K sampled chunks -----------------------------------------------------------------
-@pytest.mark.parametrize("reduction", ["mean", "medoid"])
-def test_k_sample_chunk_is_the_mean_or_medoid_of_the_k_raw_samples(meta, batch, reduction):
-    """generate_actions with K samples = slice(to_absolute(reduce(x_1..x_K))) of the K raw samples the
-    same noises give one at a time (numpy reference: the elementwise mean, or the x_k minimising
-    sum_j ||x_k - x_j||^2 over the flattened chunk)."""
+@pytest.mark.parametrize("use_images", [False, True])
+def test_batched_k_sample_chunk_equals_k_sequential_samples(meta, batch, use_images):
+    """generate_actions (one encoding of each observation, one batched U-Net pass over B K chunks)
+    = the mean over k of K chunks sampled one at a time, each from its own encoding of the
+    observation and its own noise row from a seeded generator (numpy mean as the reference)."""
     k = 5
-    cfg, policy, pre, _ = _policy_and_processors(meta, use_images=False, num_action_samples=k, action_sample_reduction=reduction)
+    cfg, policy, pre, _ = _policy_and_processors(meta, use_images=use_images, num_action_samples=k, crop_shape=(28, 28) if use_images else None)
     policy.eval()
     model = policy.diffusion
     processed = pre(dict(batch))
+    if use_images:
+        processed[OBS_IMAGES] = torch.stack([processed[key] for key in cfg.image_features], dim=-4)
     b = 3
     processed = {key: v[:b] if isinstance(v, torch.Tensor) else v for key, v in processed.items()}
     noise = torch.randn(b * k, cfg.horizon, 16, generator=torch.Generator().manual_seed(5))
     with torch.no_grad():
         got = model.generate_actions(processed, noise=noise.clone())
-        cond = model._prepare_global_conditioning(processed)
-        raw = torch.stack(
-            [model.conditional_sample(1, global_cond=cond[i // k : i // k + 1], noise=noise[i : i + 1].clone())[0] for i in range(b * k)]
-        ).double().numpy().reshape(b, k, cfg.horizon, 16)
-    if reduction == "mean":
-        ref = raw.mean(axis=1)
-    else:
-        flat = raw.reshape(b, k, -1)
-        cost = ((flat[:, :, None, :] - flat[:, None, :, :]) ** 2).sum(axis=(2, 3))
-        ref = raw[np.arange(b), cost.argmin(axis=1)]
-        assert len({tuple(c) for c in cost.round(9)}) > 1  # the K samples differ: the choice is real
+        raw = []
+        for i in range(b * k):
+            one = {key: v[i // k : i // k + 1] if isinstance(v, torch.Tensor) else v for key, v in processed.items()}
+            cond = model._prepare_global_conditioning(one)
+            raw.append(model.conditional_sample(1, global_cond=cond, noise=noise[i : i + 1].clone())[0])
+    raw = torch.stack(raw).double().numpy().reshape(b, k, cfg.horizon, 16)
+    assert np.abs(raw - raw.mean(axis=1, keepdims=True)).max() > 1e-3  # the K samples differ: the mean is real
     start = cfg.n_obs_steps - 1
-    ref = torch.from_numpy(ref[:, start : start + cfg.n_action_steps]).float()
+    ref = torch.from_numpy(raw.mean(axis=1)[:, start : start + cfg.n_action_steps]).float()
     torch.testing.assert_close(got, model.to_absolute(ref, processed[schema.OBS_STATE]), atol=1e-5, rtol=0)
     assert got.shape == (b, cfg.n_action_steps, 16)
 
@@ -540,73 +490,6 @@ def test_k_sample_chunk_spread_shrinks_and_wrong_noise_is_refused(meta, batch):
         with torch.no_grad():
             policy.diffusion.generate_actions(one, noise=torch.randn(3, cfg.horizon, 16))
     policy.diffusion.config.num_action_samples = 1
-
-
-# --- Translation augmentation -----------------------------------------------------------------------
-def test_translation_augmentation_shifts_every_metric_position_and_nothing_else(meta, batch):
-    """With an offset d per sample: the metric EE positions (state and action) and every prop/target
-    position of the environment state move by d exactly (checked through the dataset's own min/max
-    statistics); quaternions and grippers are untouched; the residual targets and prop-EE features
-    the U-Net sees are invariant; random offsets are horizontal and within [-a, a]."""
-    a = 0.1
-    cfg, policy, pre, _ = _policy_and_processors(meta, use_images=False, translation_augmentation_m=a)
-    model = policy.diffusion
-    processed = pre(dict(batch))
-    b = processed[schema.OBS_STATE].shape[0]
-    d = torch.stack([torch.linspace(-a, a, b), torch.linspace(a, -a, b), torch.zeros(b)], dim=1)
-    out = model.augment_translation(processed, offset_m=d)
-
-    def metric(x_n, key):  # MIN_MAX inverse from the raw dataset statistics, independent of position_affine
-        lo, hi = (torch.as_tensor(np.asarray(meta.stats[f"{key}"][k]), dtype=torch.float32) for k in ("min", "max"))
-        return lo + (x_n + 1.0) * (hi - lo) / 2.0
-
-    pos = list(POSITION_INDICES)
-    other = [i for i in range(16) if i not in pos]
-    for key, x, y in ((schema.OBS_STATE, processed[schema.OBS_STATE], out[schema.OBS_STATE]),
-                      (schema.ACTION, processed[schema.ACTION], out[schema.ACTION])):
-        shift = metric(y, key)[..., pos] - metric(x, key)[..., pos]
-        torch.testing.assert_close(shift, d.repeat(1, 2)[:, None].expand_as(shift), atol=2e-5, rtol=0)
-        torch.testing.assert_close(y[..., other], x[..., other], atol=0, rtol=0)
-    env_x, env_y = processed[schema.OBS_ENV_STATE], out[schema.OBS_ENV_STATE]  # identity-normalised: metric
-    n_props = env_x.shape[-1] // 7
-    for k in range(n_props):
-        torch.testing.assert_close(env_y[..., 7 * k : 7 * k + 3] - env_x[..., 7 * k : 7 * k + 3],
-                                   d[:, None].expand(-1, env_x.shape[1], -1), atol=1e-5, rtol=0)
-        torch.testing.assert_close(env_y[..., 7 * k + 3 : 7 * k + 7], env_x[..., 7 * k + 3 : 7 * k + 7], atol=0, rtol=0)
-    torch.testing.assert_close(model.to_relative(out[schema.ACTION], out[schema.OBS_STATE])[..., pos],
-                               model.to_relative(processed[schema.ACTION], processed[schema.OBS_STATE])[..., pos], atol=2e-4, rtol=0)
-    torch.testing.assert_close(model.object_relative(out[schema.OBS_STATE], out[schema.OBS_ENV_STATE]),
-                               model.object_relative(processed[schema.OBS_STATE], processed[schema.OBS_ENV_STATE]), atol=2e-4, rtol=0)
-    torch.manual_seed(0)
-    rnd = model.augment_translation(processed)
-    shift = metric(rnd[schema.OBS_STATE], schema.OBS_STATE)[:, 0, :3] - metric(processed[schema.OBS_STATE], schema.OBS_STATE)[:, 0, :3]
-    assert float(shift[:, :2].abs().max()) <= a + 1e-4 and float(shift[:, :2].abs().max()) > 0.5 * a
-    assert float(shift[:, 2].abs().max()) < 1e-5
-
-
-def test_translation_augmentation_acts_in_training_only(meta, batch):
-    """compute_loss draws offsets in train mode only: in eval mode the loss is that of the plain model."""
-    cfg, policy, pre, _ = _policy_and_processors(meta, use_images=False, translation_augmentation_m=0.2)
-    _, plain, _, _ = _policy_and_processors(meta, use_images=False)
-    plain.load_state_dict(policy.state_dict())
-    processed = pre(dict(batch))
-    losses = {}
-    for name, p, train in (("aug_eval", policy, False), ("plain", plain, False), ("aug_train", policy, True)):
-        p.train(train)
-        torch.manual_seed(1)
-        losses[name] = p.diffusion.compute_loss(dict(processed)).item()
-    assert losses["aug_eval"] == losses["plain"]
-    # In train mode it is the plain loss of the shifted batch (the same random stream: offsets, then noise).
-    plain.train()
-    torch.manual_seed(1)
-    shifted = policy.diffusion.augment_translation(dict(processed))
-    assert plain.diffusion.compute_loss(shifted).item() == losses["aug_train"]
-    assert losses["aug_train"] != losses["plain"]
-
-
-def test_translation_augmentation_without_prop_statistics_is_refused(meta):
-    with pytest.raises(ConfigError, match="object_relative_features"):
-        _policy_and_processors(meta, use_images=False, translation_augmentation_m=0.1, object_relative_features=False)
 
 
 # --- Weight averaging (EMA) --------------------------------------------------------------------------

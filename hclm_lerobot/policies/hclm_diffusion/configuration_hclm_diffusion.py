@@ -22,8 +22,6 @@ from hclm_lerobot.geometry.canonical import Frame
 # Default wrist camera size is 128x128 (datasets.schema.DEFAULT_IMAGE_HW); a 112x112 random crop
 # (~88 %) is the usual diffusion-policy augmentation (84 of 96 in the original PushT setup).
 DEFAULT_CROP_SHAPE: tuple[int, int] = (112, 112)
-# How K sampled chunks become one (HCLMDiffusionConfig.action_sample_reduction).
-SAMPLE_REDUCTIONS: tuple[str, ...] = ("mean", "medoid")
 
 
 @PreTrainedConfig.register_subclass("hclm_diffusion")
@@ -84,39 +82,22 @@ class HCLMDiffusionConfig(DiffusionConfig):
     use_images: bool = True
     binarize_gripper: bool = True
     gripper_threshold: float = 0.5
-    # Inference-time smoothing of every sampled chunk over the whole horizon: a Savitzky-Golay
-    # filter (local polynomial fit) of odd window ``action_smoothing_window`` and degree
-    # ``action_smoothing_order`` on the position and quaternion entries (never the grippers);
-    # 1 turns it off. Training is unchanged, so it can be set on any checkpoint
-    # (HCLMDiffusionModel.generate_actions, savgol_matrix).
-    action_smoothing_window: int = 1
-    action_smoothing_order: int = 2
-    # Inference-time consensus over K sampled chunks (HCLMDiffusionModel.reduce_samples): the U-Net
-    # denoises K chunks from K independent noises for the same observation, and the policy returns
-    # their elementwise mean ("mean": the per-entry sample noise shrinks by 1/sqrt(K), grippers
-    # become a majority vote through the binarisation) or the medoid, the sample closest to the
-    # others ("medoid": one sample, so a multi-modal distribution is never averaged across modes).
-    # 1 turns it off (one sample, as trained). Training is unchanged. Default 8 (mean): the sampled
-    # targets scatter by ~5 mm (p90 of sqrt(tr Sigma), open loop) around the policy's own mean, about
-    # the grasps' clearance; with K = 8 handover_warehouse went from 3/20 and 4/20 to 12/20 and 14/20
-    # on the same checkpoint (docs/RESULTS.md §3.6). A chunk then costs ~2x the compute of one.
+    # Inference-time consensus over K sampled chunks (HCLMDiffusionModel.generate_actions): the U-Net
+    # denoises K chunks from K independent noises for the same observation, in one batched pass of
+    # batch B K over one encoding of the observation, and the policy returns their elementwise mean
+    # (the per-entry sample noise shrinks by 1/sqrt(K); grippers become a majority vote through the
+    # binarisation). 1 turns it off (one sample, as trained). Training is unchanged. Default 8: the
+    # sampled targets scatter by ~5 mm (p90 of sqrt(tr Sigma), open loop) around the policy's own
+    # mean, about the grasps' clearance; with K = 8 handover_warehouse went from 3/20 and 4/20 to
+    # 12/20 and 14/20 on the same checkpoint (docs/RESULTS.md).
     num_action_samples: int = 8
-    action_sample_reduction: str = "mean"
-    # Training-time translation augmentation (HCLMDiffusionModel.augment_translation): every training
-    # sample's scene is shifted by one random horizontal offset d ~ U([-a, a]^2) (policy-frame x, y;
-    # z untouched: the floor and table heights are the task's), added to both EE positions of every
-    # observation step, to every prop and target position of the environment state and to the
-    # action targets. Residual actions and prop-EE features are unchanged by it; what it takes away
-    # is the absolute position of a fixed target (carrying's goal) as an episode key: a network fed
-    # 50 episodes, each with its own fixed goal, can recall an episode by its goal's coordinates
-    # and fail on an unseen one. 0 turns it off. Needs relative_actions (the position statistics).
-    translation_augmentation_m: float = 0.0
+
     # Exponential moving average of the weights (as in Chi et al.'s Diffusion Policy): after
     # optimiser step k = 0, 1, ... (``lerobot-train`` calls ``policy.update()``)
     # theta_ema <- d_k theta_ema + (1 - d_k) theta, d_k = min(ema_max_decay, 1 - (1 + k) ** -ema_power),
     # and sampling uses theta_ema (HCLMDiffusionPolicy.update). On by default: over the three Table I
-    # tasks it gave BW 48/120 against 38/120 without (docs/RESULTS.md §3.3). A checkpoint saved
-    # without the average (older ones) samples with its trained weights.
+    # tasks it gave BW 48/120 against 38/120 without (docs/RESULTS.md). A checkpoint saved without
+    # the average samples with its trained weights.
     use_ema: bool = True
     ema_power: float = 0.75
     ema_max_decay: float = 0.9999
@@ -142,19 +123,8 @@ class HCLMDiffusionConfig(DiffusionConfig):
             raise ConfigError(f"{self.ema_power=} must lie in (0, 1].")
         if not 0.0 <= self.ema_max_decay < 1.0:
             raise ConfigError(f"{self.ema_max_decay=} must lie in [0, 1).")
-        w, k = self.action_smoothing_window, self.action_smoothing_order
-        if w < 1 or w % 2 == 0 or w > self.horizon:
-            raise ConfigError(f"{self.action_smoothing_window=} must be odd, in [1, {self.horizon=}] (1: off).")
-        if w > 1 and not 0 <= k < w:
-            raise ConfigError(f"{self.action_smoothing_order=} must lie in [0, {self.action_smoothing_window=}).")
         if self.num_action_samples < 1:
             raise ConfigError(f"{self.num_action_samples=} must be >= 1 (1: one sample, no consensus).")
-        if self.action_sample_reduction not in SAMPLE_REDUCTIONS:
-            raise ConfigError(f"{self.action_sample_reduction=} must be one of {SAMPLE_REDUCTIONS}.")
-        if not (0.0 <= self.translation_augmentation_m < float("inf")):
-            raise ConfigError(f"{self.translation_augmentation_m=} must be a finite length >= 0 [m] (0: off).")
-        if self.translation_augmentation_m > 0.0 and not self.relative_actions:
-            raise ConfigError("translation_augmentation_m > 0 needs relative_actions=True (it shifts metric positions).")
         if self.drop_n_last_frames is None:
             self.drop_n_last_frames = self.horizon - self.n_action_steps - self.n_obs_steps + 1
         if self.drop_n_last_frames < 0:

@@ -11,13 +11,11 @@ caller — ``lerobot-eval``'s per-step queue included — sees the same action s
 Always run the model between the preprocessor and postprocessor made by
 ``make_pre_post_processors``; its raw output is a normalised action.
 
-Four more, in :class:`HCLMDiffusionPolicy` / :class:`HCLMDiffusionModel`: an exponential
+Two more, in :class:`HCLMDiffusionPolicy` / :class:`HCLMDiffusionModel`: an exponential
 moving average of the weights that samples the actions (``config.use_ema``, updated through
-LeRobot's ``policy.update()`` hook); a consensus over ``config.num_action_samples`` chunks sampled
-for the same observation (their mean, or their medoid; :meth:`HCLMDiffusionModel.reduce_samples`);
-an optional Savitzky-Golay smoothing of every sampled chunk (``config.action_smoothing_window``,
-:func:`savgol_matrix`); and an optional training-time horizontal translation of every sample's
-scene (``config.translation_augmentation_m``, :meth:`HCLMDiffusionModel.augment_translation`).
+LeRobot's ``policy.update()`` hook), and a consensus over ``config.num_action_samples`` chunks
+sampled for the same observation, in one batched U-Net pass over one encoding of the observation
+(their mean; :meth:`HCLMDiffusionModel.generate_actions`).
 """
 
 from __future__ import annotations
@@ -25,7 +23,6 @@ from __future__ import annotations
 import copy
 from typing import Any
 
-import numpy as np
 import torch
 from torch import Tensor
 
@@ -33,12 +30,12 @@ from lerobot.configs import NormalizationMode
 from lerobot.utils.constants import OBS_IMAGES
 from lerobot.policies.diffusion.modeling_diffusion import DiffusionConditionalUnet1d, DiffusionModel, DiffusionPolicy
 
-from hclm_lerobot.datasets.schema import ACTION, GRIPPER_INDICES, OBS_ENV_STATE, OBS_STATE, POS_SLICES
+from hclm_lerobot.datasets.schema import ACTION, OBS_ENV_STATE, OBS_STATE, POS_SLICES
 from hclm_lerobot.errors import ConfigError, DatasetError
 
 from .configuration_hclm_diffusion import HCLMDiffusionConfig
 
-__all__ = ["HCLMDiffusionModel", "HCLMDiffusionPolicy", "position_affine", "savgol_matrix"]
+__all__ = ["HCLMDiffusionModel", "HCLMDiffusionPolicy", "position_affine"]
 
 # The 6 position entries of a 16-float state/action: robot 1 xyz, robot 2 xyz.
 POSITION_INDICES: tuple[int, ...] = tuple(i for sl in POS_SLICES for i in range(sl.start, sl.stop))
@@ -81,29 +78,6 @@ def position_affine(
     if mode is NormalizationMode.MEAN_STD:
         return get("mean"), get("std") + _EPS
     raise ConfigError(f"relative actions support MIN_MAX, MEAN_STD and IDENTITY normalisation, not {mode.value}.")
-
-
-def savgol_matrix(n: int, window: int, order: int) -> np.ndarray:
-    """The ``(n, n)`` Savitzky-Golay smoothing operator ``S`` (``y = S x`` along a sequence of n).
-
-    Row i fits a polynomial of degree ``order`` by least squares to the ``window`` samples
-    ``j = a_i .. a_i + window - 1``, ``a_i = clip(i - window // 2, 0, n - window)`` (centred, shifted
-    inwards at both ends), and evaluates it at i:
-    ``S[i, a_i:a_i + window] = e_0^T (V^T V)^{-1} V^T`` with ``V[r, c] = (a_i + r - i)^c``.
-    A polynomial of degree <= ``order`` passes unchanged; ``window = 1`` is the identity.
-    (scipy's ``savgol_filter(..., mode="interp")`` is the same operator.)
-    """
-    if not (1 <= window <= n and window % 2 == 1):
-        raise ConfigError(f"{window=} must be odd and in [1, {n}].")
-    if window > 1 and not 0 <= order < window:
-        raise ConfigError(f"{order=} must lie in [0, {window=}).")
-    S = np.zeros((n, n))
-    for i in range(n):
-        a = min(max(i - window // 2, 0), n - window)
-        x = np.arange(a, a + window, dtype=float) - i
-        V = np.vander(x, order + 1, increasing=True)
-        S[i, a:a + window] = np.linalg.pinv(V)[0]
-    return S
 
 
 class HCLMDiffusionModel(DiffusionModel):
@@ -154,21 +128,6 @@ class HCLMDiffusionModel(DiffusionModel):
                 enc = self.rgb_encoder[0] if config.use_separate_rgb_encoder_per_camera else self.rgb_encoder
                 dim += enc.feature_dim * len(config.image_features)
             self.unet = DiffusionConditionalUnet1d(config, global_cond_dim=dim * config.n_obs_steps)
-        if config.translation_augmentation_m > 0.0 and env is not None and not self.n_props:
-            raise ConfigError(
-                "translation_augmentation_m shifts the environment state's positions, which needs their "
-                "statistics: keep object_relative_features=True."
-            )
-        smooth = torch.tensor(
-            savgol_matrix(config.horizon, config.action_smoothing_window, config.action_smoothing_order),
-            dtype=torch.float32,
-        )
-        self.register_buffer("smoothing", smooth, persistent=False)
-        self.register_buffer(
-            "smoothed_index",
-            torch.tensor([i for i in range(config.action_feature.shape[0]) if i not in GRIPPER_INDICES]),
-            persistent=False,
-        )
 
     def set_position_stats(self, stats: dict[str, dict[str, Any]]) -> None:
         """Store the position statistics of ``observation.state``, ``action`` and (with object-relative
@@ -232,90 +191,34 @@ class HCLMDiffusionModel(DiffusionModel):
         rel = self.object_relative(batch[OBS_STATE], batch[OBS_ENV_STATE])
         return torch.cat([cond.reshape(B, T, -1), rel], dim=-1).flatten(start_dim=1)
 
-    def augment_translation(self, batch: dict[str, Tensor], offset_m: Tensor | None = None) -> dict[str, Tensor]:
-        """The batch with each sample's scene shifted horizontally by ``d_b`` [m] (normalised inputs in, out).
-
-        ``d_b = (u_x, u_y, 0)``, ``u ~ U(-a, a)``, ``a = config.translation_augmentation_m`` (or the
-        given ``offset_m`` (B, 3)), is added in metric units to both EE positions of every
-        observation step and action, and to every position of the environment state (props and
-        targets); in normalised units ``x_n += d / scale`` per entry (:func:`position_affine`).
-        Quaternions, grippers and images are unchanged.
-        """
-        self._check_stats()
-        state = batch[OBS_STATE]
-        if offset_m is None:
-            u = torch.rand(state.shape[0], 3, device=state.device, dtype=state.dtype) * 2.0 - 1.0
-            offset_m = u * self.config.translation_augmentation_m
-            offset_m[:, 2] = 0.0
-        d = offset_m.to(state.dtype)
-        out = dict(batch)
-        ee = d.repeat(1, len(POSITION_INDICES) // 3)[:, None]  # (B, 1, 6): the same shift for both EEs
-        out[OBS_STATE] = state.clone()
-        out[OBS_STATE][..., self.position_index] += ee / self.state_pos_scale
-        if ACTION in batch:
-            out[ACTION] = batch[ACTION].clone()
-            out[ACTION][..., self.position_index] += ee / self.action_pos_scale
-        if self.n_props and OBS_ENV_STATE in batch:
-            out[OBS_ENV_STATE] = batch[OBS_ENV_STATE].clone()
-            out[OBS_ENV_STATE][..., self.prop_index] += d.repeat(1, self.n_props)[:, None] / self.env_pos_scale
-        return out
-
     def compute_loss(self, batch: dict[str, Tensor]) -> Tensor:
-        if self.config.translation_augmentation_m > 0.0 and self.training:
-            batch = self.augment_translation(batch)
         if self.config.relative_actions:
             batch = {**batch, ACTION: self.to_relative(batch[ACTION], batch[OBS_STATE])}
         return super().compute_loss(batch)
 
-    def smooth(self, chunk: Tensor) -> Tensor:
-        """``(B, H, 16)`` -> the chunk with ``S`` (:func:`savgol_matrix`) applied along H to every
-        position and quaternion entry, ``x'[:, :, c] = S x[:, :, c]``; grippers unchanged.
-
-        Linear, so it commutes with the per-entry affine normalisation and the residual positions.
-        """
-        if self.config.action_smoothing_window == 1:
-            return chunk
-        out = chunk.clone()
-        idx = self.smoothed_index
-        out[..., idx] = torch.einsum("ij,bjc->bic", self.smoothing.to(chunk.dtype), chunk[..., idx])
-        return out
-
-    def reduce_samples(self, samples: Tensor) -> Tensor:
-        """``(B, K, H, D)`` K sampled (normalised, network-space) chunks per observation -> ``(B, H, D)``.
-
-        ``mean``: ``x = (1/K) sum_k x_k``. ``medoid``: ``x = x_{k*}``, ``k* = argmin_k sum_j ||x_k - x_j||^2``
-        over the whole chunk (every entry; ties: the lowest k). K = 1 returns the sample itself.
-        Both commute with the residual-to-absolute map, which is per-entry affine.
-        """
-        if samples.shape[1] == 1:
-            return samples[:, 0]
-        if self.config.action_sample_reduction == "mean":
-            return samples.mean(dim=1)
-        flat = samples.flatten(start_dim=2)  # (B, K, H D)
-        cost = torch.cdist(flat, flat).pow(2).sum(dim=-1)  # (B, K)
-        best = cost.argmin(dim=1)
-        return samples[torch.arange(samples.shape[0], device=samples.device), best]
-
     def generate_actions(self, batch: dict[str, Tensor], noise: Tensor | None = None) -> Tensor:
-        """LeRobot's ``generate_actions`` with ``num_action_samples`` chunks per observation
-        reduced to one (:meth:`reduce_samples`; ``noise``, if given, holds ``B * K`` chunks, those of
-        observation b at ``b K ... b K + K - 1``), the whole sampled horizon smoothed (:meth:`smooth`)
-        before the ``n_action_steps`` from the current observation are cut out, and, with
-        relative actions, the residual positions turned back into absolute ones."""
+        """LeRobot's ``generate_actions`` with ``K = num_action_samples`` chunks per observation.
+
+        The observation is encoded once; the U-Net denoises all ``B K`` chunks in one batched pass
+        (``noise``, if given, holds them, those of observation b at ``b K ... b K + K - 1``), and
+        their mean ``x_b = (1/K) sum_k x_{b,k}`` is the chunk (per-entry affine, so it commutes with
+        the residual-to-absolute map). The ``n_action_steps`` from the current observation are cut
+        out and, with relative actions, the residual positions turned back into absolute ones.
+        """
         batch_size, n_obs_steps = batch[OBS_STATE].shape[:2]
         if n_obs_steps != self.config.n_obs_steps:
             raise ConfigError(f"the batch holds {n_obs_steps} observation steps; the policy reads {self.config.n_obs_steps}.")
-        global_cond = self._prepare_global_conditioning(batch)
         k = self.config.num_action_samples
-        if k > 1:  # K chunks per observation: sample (B K, H, D), consensus back to (B, H, D)
-            global_cond = global_cond.repeat_interleave(k, dim=0)
         if noise is not None and noise.shape[0] != batch_size * k:
             raise ConfigError(
                 f"noise holds {noise.shape[0]} chunks; {batch_size} observations x "
                 f"num_action_samples={k} need {batch_size * k}."
             )
+        global_cond = self._prepare_global_conditioning(batch)
+        if k > 1:  # K chunks per observation: sample (B K, H, D), their mean back to (B, H, D)
+            global_cond = global_cond.repeat_interleave(k, dim=0)
         sampled = self.conditional_sample(batch_size * k, global_cond=global_cond, noise=noise)
-        actions = self.smooth(self.reduce_samples(sampled.reshape(batch_size, k, *sampled.shape[1:])))
+        actions = sampled.reshape(batch_size, k, *sampled.shape[1:]).mean(dim=1)
         start = n_obs_steps - 1
         actions = actions[:, start:start + self.config.n_action_steps]
         if self.config.relative_actions:
