@@ -42,7 +42,6 @@ from hclm_lerobot.errors import ConfigError, DatasetError
 from hclm_lerobot.geometry import (
     matrix_to_quat,
     quat_conj,
-    quat_from_rotvec,
     quat_from_yaw,
     quat_mul,
     quat_rotate,
@@ -62,6 +61,7 @@ __all__ = [
     "implied_base_pose",
     "levelling_rotation",
     "nominal_gripper_in_base",
+    "resample_linear",
     "resample_poses",
     "resampling",
     "tcp_to_ee",
@@ -75,12 +75,13 @@ _MIN_HEADING_NORM = 0.1  # |horizontal part| of the implied base's x axis below 
 _GRAVITY_DOWN = np.array([0.0, 0.0, -1.0])
 
 
-def tcp_to_ee(pos, rotvec) -> tuple[np.ndarray, np.ndarray]:
-    """UMI TCP poses (pos (..., 3) [m], rotation vectors (..., 3)) -> EE poses (pos, quat w x y z).
+def tcp_to_ee(pos, quat) -> tuple[np.ndarray, np.ndarray]:
+    """UMI TCP poses (pos (..., 3) [m], quat (..., 4) w x y z) -> EE poses (pos, quat).
 
     ``T_map_ee = T_map_tcp · T_ee_tcp⁻¹``: ``q_ee = q_tcp ⊗ q_ee_tcp*``, ``p_ee = p_tcp − R_ee p_ee_tcp``.
+    (UMI stores rotation vectors: ``quat = quat_from_rotvec(rotvec)``.)
     """
-    q_ee = quat_mul(quat_from_rotvec(np.asarray(rotvec, dtype=np.float64)), quat_conj(_Q_EE_TCP))
+    q_ee = quat_mul(np.asarray(quat, dtype=np.float64), quat_conj(_Q_EE_TCP))
     p_ee = np.asarray(pos, dtype=np.float64) - quat_rotate(q_ee, np.broadcast_to(P_EE_TCP_M, q_ee.shape[:-1] + (3,)))
     return p_ee, q_ee
 

@@ -282,8 +282,8 @@ def _robot_trajectory(buf, plan, episode, r, R_level, gripper, *, action: bool) 
     pos, quat, grip = [], [], []
     for i in plan.robots:
         arrays = buf.robot(i, episode, action=action)
-        p, q = _levelled(*convert.tcp_to_ee(arrays.pos, arrays.rotvec), R_level)
-        p, q = convert.resample_poses(p, q, r)
+        p_tcp, q_tcp = convert.resample_poses(arrays.pos, quat_from_rotvec(arrays.rotvec), r)  # the measured poses
+        p, q = _levelled(*convert.tcp_to_ee(p_tcp, q_tcp), R_level)
         pos.append(p)
         quat.append(q)
         grip.append(gripper.to_command(convert.resample_linear(arrays.width, r)))

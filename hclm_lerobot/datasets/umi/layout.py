@@ -35,6 +35,7 @@ import os
 import re
 import shutil
 import uuid
+import zipfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -153,7 +154,7 @@ class ReplayBuffer:
                 self._root = zarr.open_group(self._store, mode="r")
             else:
                 self._root = zarr.open_group(str(self.path), mode="r")
-        except (zarr.errors.BaseZarrError, OSError, ValueError, KeyError) as exc:
+        except (zarr.errors.BaseZarrError, zipfile.BadZipFile, OSError, ValueError, KeyError) as exc:
             self.close()
             raise DatasetError(f"{self.path} is not a zarr replay buffer ({type(exc).__name__}: {exc}); pass UMI's dataset.zarr.zip.") from exc
         try:
