@@ -24,6 +24,7 @@ from lerobot.datasets import LeRobotDataset, LeRobotDatasetMetadata
 from lerobot.datasets.factory import resolve_delta_timestamps
 from lerobot.lerobot_types import TransitionKey
 from lerobot.policies import get_policy_class, make_policy, make_pre_post_processors
+from lerobot.policies.diffusion.modeling_diffusion import DiffusionModel
 from lerobot.processor.converters import batch_to_transition
 from lerobot.utils.constants import OBS_IMAGES
 
@@ -441,13 +442,18 @@ def test_absolute_parametrisation_still_available(meta, batch):
 
 
 # --- Consensus over K sampled chunks -----------------------------------------------------------------
-@pytest.mark.parametrize("use_images", [False, True])
-def test_batched_k_sample_chunk_equals_k_sequential_samples(meta, batch, use_images):
-    """generate_actions (one encoding of each observation, one batched U-Net pass over B K chunks)
-    = the mean over k of K chunks sampled one at a time, each from its own encoding of the
-    observation and its own noise row from a seeded generator (numpy mean as the reference)."""
+@pytest.mark.parametrize(("use_images", "prediction_type"), [(False, "epsilon"), (False, "sample"), (True, "epsilon")])
+def test_batched_k_sample_chunk_equals_k_sequential_samples(meta, batch, use_images, prediction_type):
+    """generate_actions (one encoding of each observation, one batched pass over B K chunks with the
+    per-step conditioning hoisted, closed-form DDIM) = the mean over k of K chunks sampled one at a
+    time by LeRobot's own loop (``DiffusionModel.conditional_sample``: U-Net forward + diffusers'
+    ``DDIMScheduler.step``), each from its own encoding of the observation and its own noise row
+    from a seeded generator (numpy mean as the reference)."""
     k = 5
-    cfg, policy, pre, _ = _policy_and_processors(meta, use_images=use_images, num_action_samples=k, crop_shape=(28, 28) if use_images else None)
+    cfg, policy, pre, _ = _policy_and_processors(
+        meta, use_images=use_images, num_action_samples=k, prediction_type=prediction_type, crop_shape=(28, 28) if use_images else None
+    )
+    _train(policy, pre, batch, steps=2)  # weights off their initialisation
     policy.eval()
     model = policy.diffusion
     processed = pre(dict(batch))
@@ -462,7 +468,7 @@ def test_batched_k_sample_chunk_equals_k_sequential_samples(meta, batch, use_ima
         for i in range(b * k):
             one = {key: v[i // k : i // k + 1] if isinstance(v, torch.Tensor) else v for key, v in processed.items()}
             cond = model._prepare_global_conditioning(one)
-            raw.append(model.conditional_sample(1, global_cond=cond, noise=noise[i : i + 1].clone())[0])
+            raw.append(DiffusionModel.conditional_sample(model, 1, global_cond=cond, noise=noise[i : i + 1].clone())[0])
     raw = torch.stack(raw).double().numpy().reshape(b, k, cfg.horizon, 16)
     assert np.abs(raw - raw.mean(axis=1, keepdims=True)).max() > 1e-3  # the K samples differ: the mean is real
     start = cfg.n_obs_steps - 1

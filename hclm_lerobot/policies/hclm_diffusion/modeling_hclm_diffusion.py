@@ -34,6 +34,7 @@ from hclm_lerobot.datasets.schema import ACTION, OBS_ENV_STATE, OBS_STATE, POS_S
 from hclm_lerobot.errors import ConfigError, DatasetError
 
 from .configuration_hclm_diffusion import HCLMDiffusionConfig
+from .sampling import ddim_sample, supports_fast_ddim
 
 __all__ = ["HCLMDiffusionModel", "HCLMDiffusionPolicy", "position_affine"]
 
@@ -195,6 +196,24 @@ class HCLMDiffusionModel(DiffusionModel):
         if self.config.relative_actions:
             batch = {**batch, ACTION: self.to_relative(batch[ACTION], batch[OBS_STATE])}
         return super().compute_loss(batch)
+
+    def conditional_sample(
+        self,
+        batch_size: int,
+        global_cond: Tensor | None = None,
+        generator: torch.Generator | None = None,
+        noise: Tensor | None = None,
+    ) -> Tensor:
+        """LeRobot's ``conditional_sample``: ``batch_size`` chunks denoised from ``noise`` (or noise
+        drawn from ``generator``). Outside training, with DDIM, through :func:`~.sampling.ddim_sample`
+        (the same chunks, the per-step conditioning work done once); otherwise LeRobot's loop."""
+        if self.training or global_cond is None or not supports_fast_ddim(self.noise_scheduler):
+            return super().conditional_sample(batch_size, global_cond=global_cond, generator=generator, noise=noise)
+        if noise is None:
+            param = next(self.unet.parameters())
+            shape = (batch_size, self.config.horizon, self.config.action_feature.shape[0])
+            noise = torch.randn(shape, dtype=param.dtype, device=param.device, generator=generator)
+        return ddim_sample(self.unet, self.noise_scheduler, self.num_inference_steps, noise, global_cond)
 
     def generate_actions(self, batch: dict[str, Tensor], noise: Tensor | None = None) -> Tensor:
         """LeRobot's ``generate_actions`` with ``K = num_action_samples`` chunks per observation.
