@@ -31,3 +31,11 @@ class AssetError(HclmError, FileNotFoundError):
 
 class DatasetError(HclmError, ValueError):
     """A dataset is missing, broken, or does not follow the dual-robot schema."""
+
+
+class LockError(HclmError, RuntimeError):
+    """Another process is writing the same output (dataset root, rerun recording)."""
+
+
+class CheckpointError(HclmError, ValueError):
+    """A policy checkpoint is missing a file or has a truncated or malformed one."""
