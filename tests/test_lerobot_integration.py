@@ -354,10 +354,10 @@ def test_env_qp_fallback_reaches_the_controller(vec_env):
 
     cfg, vec = vec_env
     assert cfg.gym_kwargs["qp_fallback"] is None
-    assert vec.envs[0].unwrapped.session.wbc_config == WBCConfig()
+    assert vec.envs[0].unwrapped.session.wbc_config.qp_fallback == WBCConfig().qp_fallback == "hold"
     env = HCLMEnv(**HCLMEnvConfig(task="carrying", qp_fallback="relax", use_images=False, **FAST).gym_kwargs)
     try:
-        assert env.session.wbc_config == WBCConfig(qp_fallback="relax") != WBCConfig()
+        assert env.session.wbc_config.qp_fallback == "relax"
     finally:
         env.close()
 

@@ -28,7 +28,7 @@ from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 import torch
@@ -40,19 +40,26 @@ from hclm_lerobot.datasets.schema import IMAGE_KEYS, OBS_ENV_STATE, OBS_STATE, S
 from hclm_lerobot.errors import ConfigError, SimulationError
 from hclm_lerobot.policies.hclm_diffusion import HCLMDiffusionConfig  # registers hclm_diffusion and its processor steps
 from hclm_lerobot.policies.hclm_diffusion.modeling_hclm_diffusion import HCLMDiffusionPolicy
+from hclm_lerobot.tasks.session import Session, SessionConfig
 
 __all__ = [
     "AsyncChunkPolicy",
     "ChunkSchedule",
     "Controller",
+    "EvalSpec",
+    "EvalWorker",
     "ExpertController",
     "TrialEvents",
     "TrialResult",
+    "TrialRun",
+    "eval_trial",
     "latency_steps",
+    "make_eval_worker",
     "resolve_checkpoint",
     "run_trial",
 ]
 
+EXPERT = "expert"  # EvalSpec.policy of the scripted expert
 POLICY_PERIOD_MS = 50.0  # one action per 50 ms (20 Hz)
 MAX_STEPS_REASON = "max_steps"  # failure reason of a trial cut by max_steps
 # Trial events (TrialEvents): a close is judged this long after its command, by the measured opening.
@@ -412,3 +419,62 @@ def run_trial(session, controller: Controller, seed: int, max_steps: int | None 
     details = events.as_dict() | {"qp_failures": int(stats["qp_failures"]), "qp_band_released": int(stats["qp_band_released"]),
                                   "qp_relaxed": int(stats["qp_relaxed"])}
     return TrialResult(int(seed), success, reason, step, float(session.time_s), time.perf_counter() - start, details)
+
+
+@dataclass(frozen=True)
+class EvalSpec:
+    """What one evaluation worker builds: the session and the controller (``policy``: ``"expert"``
+    or a checkpoint folder, with the :class:`AsyncChunkPolicy` options) and the trials' step cap."""
+
+    session: "SessionConfig"
+    policy: str = EXPERT
+    latency_ms: float = 0.0
+    device: str | None = None
+    n_action_steps: int | None = None
+    num_action_samples: int | None = None
+    max_steps: int | None = None
+
+    def controller(self) -> Controller:
+        if self.policy == EXPERT:
+            return ExpertController()
+        return AsyncChunkPolicy(self.policy, latency_ms=self.latency_ms, device=self.device,
+                                n_action_steps=self.n_action_steps, num_action_samples=self.num_action_samples)
+
+
+class TrialRun(NamedTuple):
+    """A trial's result and the inference it cost: per chunk [ms], and the loop's wait for it [ms]."""
+
+    result: TrialResult
+    inference_ms: list[float]
+    wait_ms: float
+
+
+class EvalWorker:
+    """One process's session and controller, running seeded trials (:func:`eval_trial`)."""
+
+    def __init__(self, spec: EvalSpec, controller: Controller | None = None) -> None:
+        self.spec = spec
+        self.controller = controller if controller is not None else spec.controller()
+        self.session = Session(spec.session)
+
+    def trial(self, seed: int, logger=None, log_prefix: str = "") -> TrialRun:
+        stats = getattr(self.controller, "stats", None)
+        n0, w0 = (len(stats.inference_ms), stats.wait_ms) if stats is not None else (0, 0.0)
+        result = run_trial(self.session, self.controller, seed, self.spec.max_steps, logger, log_prefix)
+        if stats is None:
+            return TrialRun(result, [], 0.0)
+        return TrialRun(result, list(stats.inference_ms[n0:]), stats.wait_ms - w0)
+
+    def close(self) -> None:
+        self.controller.close()
+        self.session.close()
+
+
+def make_eval_worker(spec: EvalSpec) -> EvalWorker:
+    """``setup`` of :func:`~hclm_lerobot.rollout.parallel.ordered_map` for evaluation."""
+    return EvalWorker(spec)
+
+
+def eval_trial(worker: EvalWorker, seed: int) -> TrialRun:
+    """``task`` of :func:`~hclm_lerobot.rollout.parallel.ordered_map` for evaluation."""
+    return worker.trial(seed)

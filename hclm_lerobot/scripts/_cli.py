@@ -1,7 +1,8 @@
 """Shared CLI plumbing of the ``hclm-*`` entry points.
 
 * the options several commands take, each declared once here: :func:`add_sim_options`
-  (``--locomotion``), :func:`add_controller_options` (``--qp-fallback``) and :func:`add_json_option`;
+  (``--locomotion``), :func:`add_controller_options` (``--qp-fallback``), :func:`add_parallel_options`
+  (``--jobs``, ``--ray-address``) and :func:`add_json_option`;
   :func:`wbc_config` turns the parsed controller options into a ``WBCConfig``;
 * :func:`emit`: with ``--json`` every command prints one JSON object as its last stdout line;
 * :func:`progress`: the one progress bar of a run, on stderr.
@@ -19,7 +20,8 @@ from typing import Any
 
 from hclm_lerobot.viz.progress import progress
 
-__all__ = ["add_controller_options", "add_json_option", "add_sim_options", "emit", "progress", "wbc_config"]
+__all__ = ["add_controller_options", "add_json_option", "add_parallel_options", "add_sim_options", "emit", "progress",
+           "wbc_config"]
 
 import numpy as np
 
@@ -55,6 +57,27 @@ def add_controller_options(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--qp-fallback", default=None,
                        help="a tick whose velocity QP stays infeasible without the base band: hold (zero base twist, arm "
                             "targets kept; default) or relax (the QP with slack-softened rows) (WBCConfig.qp_fallback)")
+
+
+def _jobs(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 1")
+    return value
+
+
+def add_parallel_options(parser: argparse.ArgumentParser) -> None:
+    """``--jobs`` and ``--ray-address``: where the episodes run (:mod:`hclm_lerobot.rollout.parallel`)."""
+    group = parser.add_argument_group("parallel episodes")
+    group.add_argument("--jobs", type=_jobs, default=None,
+                       help="worker processes, each with its own scene and controller (default: the machine's cores; "
+                            "1: this process). Results are seed for seed those of --jobs 1")
+    group.add_argument("--ray-address", default=None, metavar="ADDRESS",
+                       help="run the episodes as Ray tasks instead: auto (join the running cluster), local (start a local "
+                            "Ray runtime) or a cluster address; --jobs actors (needs the 'ray' extra)")
 
 
 def add_json_option(parser: argparse.ArgumentParser) -> None:

@@ -27,12 +27,21 @@ from __future__ import annotations
 import argparse
 import time
 from collections import Counter
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
 from hclm_lerobot.errors import HclmError
-from hclm_lerobot.scripts._cli import add_controller_options, add_json_option, add_sim_options, emit, progress, wbc_config
+from hclm_lerobot.scripts._cli import (
+    add_controller_options,
+    add_json_option,
+    add_parallel_options,
+    add_sim_options,
+    emit,
+    progress,
+    wbc_config,
+)
 
 EXPERT = "expert"
 DEFAULT_CAMERA_SIZE = 128  # [px], as recorded by default
@@ -58,6 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="collide convex pairs with libccd instead of MuJoCo's native collider (SceneConfig.native_ccd)")
     add_sim_options(p)
     add_controller_options(p)
+    add_parallel_options(p)
     add_json_option(p)
     return p
 
@@ -76,8 +86,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.max_steps is not None and args.max_steps < 1:
         parser.error(f"--max-steps must be >= 1, got {args.max_steps}")
 
-    from hclm_lerobot.rollout.evaluation import AsyncChunkPolicy, ExpertController, latency_steps, run_trial
-    from hclm_lerobot.tasks.session import Session, SessionConfig
+    from hclm_lerobot.rollout.evaluation import AsyncChunkPolicy, EvalSpec, EvalWorker, ExpertController, eval_trial, latency_steps
+    from hclm_lerobot.rollout.evaluation import make_eval_worker
+    from hclm_lerobot.rollout.parallel import ordered_map, worker_count
+    from hclm_lerobot.tasks.session import SessionConfig
+
+    if args.rerun is not None and (args.ray_address is not None or (args.jobs or 1) > 1):
+        parser.error("--rerun records every trial in this process: use it with --jobs 1 (its default) and no --ray-address")
 
     try:
         delay = latency_steps(args.latency_ms)
@@ -103,40 +118,55 @@ def main(argv: list[str] | None = None) -> int:
                 if args.camera_size is not None and (size, size) != controller.image_hw:
                     raise HclmError(f"--camera-size {size} disagrees with the policy's cameras {controller.image_hw}.")
                 camera_hw = controller.image_hw
+        jobs = 1 if args.rerun is not None else worker_count(args.jobs, args.trials)
     except HclmError as exc:
         parser.error(str(exc))
 
-    logger = None
-    if args.rerun is not None:
-        from hclm_lerobot.viz.rerun_log import RerunLogger
-
-        logger = RerunLogger(args.rerun)
-    session = Session(
-        SessionConfig(
+    spec = EvalSpec(
+        session=SessionConfig(
             task=args.task,
             orientation=args.orientation,
             seed=args.seed,
             locomotion=args.locomotion,
             camera_height=camera_hw[0],
             camera_width=camera_hw[1],
-            render_cameras=controller.needs_images or logger is not None,
+            render_cameras=controller.needs_images or args.rerun is not None,
             wbc=wbc,
             native_ccd=args.native_ccd,
-        )
+        ),
+        policy=args.policy, latency_ms=args.latency_ms, device=args.device, n_action_steps=args.n_action_steps,
+        num_action_samples=args.samples, max_steps=args.max_steps,
     )
+    seeds = [args.seed + k for k in range(args.trials)]
     start = time.perf_counter()
-    results = []
+    runs = []
+    bar = progress(total=len(seeds), desc="hclm-eval", unit="trial")
     try:
-        bar = progress(range(args.trials), desc="hclm-eval", unit="trial")
-        for k in bar:
-            seed = args.seed + k
-            results.append(run_trial(session, controller, seed, args.max_steps, logger, log_prefix=f"trial_{k}"))
-            bar.set_postfix(successes=sum(r.success for r in results))
+        if jobs == 1 and args.ray_address is None:  # in this process, with the controller built above
+            logger = None
+            if args.rerun is not None:
+                from hclm_lerobot.viz.rerun_log import RerunLogger
+
+                logger = RerunLogger(args.rerun)
+            worker = EvalWorker(spec, controller)
+            try:
+                for k, seed in enumerate(seeds):
+                    runs.append(worker.trial(seed, logger, log_prefix=f"trial_{k}"))
+                    bar.update(1)
+                    bar.set_postfix(successes=sum(r.result.success for r in runs))
+            finally:
+                worker.close()
+                if logger is not None:
+                    logger.close()
+        else:
+            controller.close()  # each worker loads its own
+            for run in ordered_map(eval_trial, seeds, jobs, setup=partial(make_eval_worker, spec), ray_address=args.ray_address):
+                runs.append(run)
+                bar.update(1)
+                bar.set_postfix(successes=sum(r.result.success for r in runs))
     finally:
-        controller.close()
-        session.close()
-        if logger is not None:
-            logger.close()
+        bar.close()
+    results = [r.result for r in runs]
 
     successes = sum(r.success for r in results)
     result = {
@@ -161,14 +191,16 @@ def main(argv: list[str] | None = None) -> int:
         "latency_steps": delay,
         "steps": [r.steps for r in results],
         "wall_s": round(time.perf_counter() - start, 3),
+        "jobs": jobs,
+        "ray_address": args.ray_address,
         # per trial: seed, outcome and what happened (closes, a prop knocked before the grasp, stalls)
         "trial_details": [{"seed": r.seed, "success": r.success, "reason": r.reason, **(r.events or {})} for r in results],
         "failure_modes": failure_modes(results),
     }
     if args.policy != EXPERT:
-        result["inference_ms"] = _percentiles(controller.stats.inference_ms)
-        result["inference_wait_ms"] = round(controller.stats.wait_ms, 3)
-    if logger is not None:
+        result["inference_ms"] = _percentiles([ms for r in runs for ms in r.inference_ms])
+        result["inference_wait_ms"] = round(sum(r.wait_ms for r in runs), 3)
+    if args.rerun is not None:
         result["rerun"] = str(args.rerun)
     emit(result, args.json)
     return 0
