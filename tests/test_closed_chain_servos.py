@@ -56,21 +56,3 @@ def test_bad_scales_are_config_errors(bad):
 def test_scene_rejects_bad_scales(session):
     with pytest.raises(ConfigError):
         session.scene.set_arm_servo_scale(0, 2.0, 1.0)
-
-
-def test_closed_chain_presets():
-    """The default is the compliant chain; "stiff" is the controller of the figures before session 10."""
-    from hclm_lerobot.wbc.controller import CLOSED_CHAINS
-
-    assert CLOSED_CHAINS == ("compliant", "stiff")
-    default, stiff = WBCConfig(), WBCConfig().with_closed_chain("stiff")
-    assert WBCConfig().with_closed_chain("compliant") == default
-    assert (default.closed_chain_servo_kp_scale, default.closed_chain_servo_kv_scale) == (0.2, 0.2)
-    assert (default.admittance.damping_n_s_per_m, default.admittance.deadband_n) == (30.0, 1.0)
-    assert (stiff.closed_chain_servo_kp_scale, stiff.closed_chain_servo_kv_scale) == (1.0, 1.0)
-    assert (stiff.admittance.damping_n_s_per_m, stiff.admittance.deadband_n) == (100.0, 2.0)
-    # only the closed-chain fields change
-    assert stiff.admittance.damping_nm_s_per_rad == default.admittance.damping_nm_s_per_rad
-    assert stiff.with_closed_chain("compliant") == default
-    with pytest.raises(ConfigError, match="closed chain"):
-        WBCConfig().with_closed_chain("soft")

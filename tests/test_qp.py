@@ -380,3 +380,80 @@ def test_relax_rows_layout() -> None:
         relax_rows(problem, 0.0)
     with pytest.raises(ConfigError, match="relax_penalty"):
         VelocityQPConfig(relax_penalty=float("nan"))
+
+
+def test_reactive_qp_builds_the_problem_of_build_qp_to_the_bit() -> None:
+    """Invariant: the controller's preassembled tick QP equals ``build_qp`` on the task list
+    ``[ee (weight 1), base, posture]``, the banded box and the heading + barrier rows, bit for bit."""
+    from hclm_lerobot.wbc.barriers import circle_dcbf_rows
+    from hclm_lerobot.wbc.reactive import ReactiveQP
+
+    band = (0.05, 0.05, 0.1)
+    w_ee, w_rot, w_b, w_q, k_q, gamma = 10.0, 2.0, 1.0, 0.02, 1.0, 0.05
+    reactive = ReactiveQP(CFG, w_ee, w_rot, w_b, w_q, k_q, Q_NOMINAL, band, gamma)
+    for seed in range(30):
+        rng = np.random.default_rng(1300 + seed)
+        jac, e_ee = rng.normal(size=(6, 12)), rng.normal(size=6)
+        base_ref = rng.normal(scale=0.3, size=3)
+        q, yaw, p = rng.uniform(Q_LOWER, Q_UPPER), float(rng.uniform(-3, 3)), rng.normal(size=2)
+        circles = [(rng.normal(size=2), float(rng.uniform(0.3, 1.5))) for _ in range(int(rng.integers(0, 4)))]
+        problem, unbanded = reactive.problem(jac, e_ee, base_ref, q, yaw, p, circles)
+        sqrt_w = np.sqrt(np.array([w_ee] * 3 + [w_rot] * 3))
+        tasks = [Task("ee", sqrt_w[:, None] * jac, sqrt_w * e_ee, 1.0),
+                 base_velocity_task(np.array([base_ref[0], base_ref[1], 0, 0, 0, base_ref[2]]), w_b),
+                 posture_task(q, Q_NOMINAL, k_q, w_q)]
+        box = velocity_bounds(q, CFG)
+        lb, ub = box.lower.copy(), box.upper.copy()
+        lb[[2, 3, 4]] = ub[[2, 3, 4]] = 0.0
+        np.testing.assert_array_equal(unbanded.lower, lb)
+        np.testing.assert_array_equal(unbanded.upper, ub)
+        for axis, ref, width in zip((0, 1, 5), base_ref, band, strict=True):
+            lb[axis], ub[axis] = max(lb[axis], ref - width), min(ub[axis], ref + width)
+            if lb[axis] > ub[axis]:
+                lb[axis] = ub[axis] = float(np.clip(ref, lb[axis], ub[axis]))
+        rows = [heading_velocity_constraint(yaw, CFG)]
+        if circles:
+            rows.append(Constraint(*circle_dcbf_rows(p, circles, CFG.dt_s, gamma, 1e9)))
+        expected = build_qp(tasks, Bounds(lb, ub), CFG, rows)
+        for name in expected._fields:
+            np.testing.assert_array_equal(getattr(problem, name), getattr(expected, name), err_msg=f"{seed=} {name}")
+
+
+def test_reused_active_set_gives_the_polished_solution() -> None:
+    """Invariant: where the previous solve's active set is reused, the result is the one a cold
+    solver (proxsuite + polish) returns for the same problem, bit for bit; a set that does not
+    hold (a bound named active that is not) is refused."""
+    from hclm_lerobot.wbc.qp import active_set_solution
+
+    warm, reused = VelocityQP(CFG), 0
+    rng = np.random.default_rng(77)
+    tasks = _random_tasks(rng, 0.5)
+    for k in range(40):  # a slowly changing problem, as from tick to tick, with bounds active
+        tasks[0] = tasks[0]._replace(target_velocity=tasks[0].target_velocity + 0.05 * rng.normal(size=6))
+        problem = build_qp(tasks, velocity_bounds(Q_NOMINAL + 0.01 * k, CFG), CFG,
+                           [heading_velocity_constraint(0.05 * k, CFG)])
+        nu = warm.solve(problem)
+        reused += warm.reused_active_set
+        np.testing.assert_array_equal(nu, VelocityQP(CFG).solve(problem), err_msg=f"{k=}")
+    assert reused >= 10
+    problem = build_qp(_random_tasks(np.random.default_rng(3), 0.05), velocity_bounds(Q_NOMINAL, CFG), CFG)
+    assert active_set_solution(problem, (), 1e-6) is not None  # nothing active: the damped least squares
+    assert active_set_solution(problem, ((6, True),), 1e-6) is None  # joint 0 is far from its rate bound
+
+
+def test_barrier_rows_are_the_linearised_one_tick_dcbf() -> None:
+    """Invariant: row k of ``barrier_constraint`` is ``2 (p − c_k)ᵀ v_xy Δt >= −γ (‖p − c_k‖² − r_k²)``,
+    checked against ``h(p + Δt v) − (1 − γ) h(p)`` to first order in Δt."""
+    from hclm_lerobot.wbc.qp import barrier_constraint
+
+    rng = np.random.default_rng(5)
+    p = rng.normal(size=2)
+    circles = [(rng.normal(size=2), float(rng.uniform(0.2, 1.0))) for _ in range(3)]
+    dt, gamma = 1e-4, 0.05
+    con = barrier_constraint(p, circles, dt, gamma)
+    assert con.C.shape == (3, 12) and np.all(con.C[:, 2:] == 0.0) and np.all(con.upper == 1e9)
+    v = rng.normal(size=2)
+    nu = np.concatenate([v, np.zeros(10)])
+    for k, (c, r) in enumerate(circles):
+        h = lambda x: float((x - c) @ (x - c) - r * r)  # noqa: E731
+        np.testing.assert_allclose(con.C[k] @ nu - con.lower[k], h(p + dt * v) - (1 - gamma) * h(p), atol=1e-7)

@@ -46,11 +46,11 @@ def test_unknown_fallback_is_a_config_error():
         WBCConfig(qp_fallback="ignore")
 
 
-def _run_near_an_obstacle(release_band: bool, escape_speed_m_s: float = 0.25, steps: int = 6):
+def _run_near_an_obstacle(escape_speed_m_s: float = 0.25, steps: int = 6):
     """Robot 0 starts inside the barrier circle of an obstacle behind it, at the distance where the
     one-tick DCBF row ``2 dᵀv Δt >= γ (R² − |d|²)`` asks for ``escape_speed_m_s`` away from it: more
     than the ±0.05 m/s base band around the (zero) reference allows, less than the 0.6 m/s limit."""
-    cfg = WBCConfig(use_mpc=False, qp_release_band=release_band)
+    cfg = WBCConfig(use_mpc=False)
     session = Session(SessionConfig(task="carrying", locomotion="ideal", render_cameras=False, wbc=cfg))
     try:
         obs = session.reset(0)
@@ -78,12 +78,12 @@ def _run_near_an_obstacle(release_band: bool, escape_speed_m_s: float = 0.25, st
 
 
 def test_band_release_obeys_the_barrier_where_the_band_would_hold():
-    stats_off, held_off, moved_off, d, big_r = _run_near_an_obstacle(False)
-    stats_on, held_on, moved_on, _, _ = _run_near_an_obstacle(True)
+    cfg = WBCConfig()
+    steps = 6
+    stats, held, moved, d, big_r = _run_near_an_obstacle(steps=steps)
     assert 0.0 < d < big_r  # inside the barrier circle, the row asks for 0.25 m/s > the 0.05 m/s band
-    # without the release the banded QP is infeasible and the robot holds where it is
-    assert stats_off["qp_failures"] > 0 and stats_off["qp_band_released"] == 0 and held_off == 6  # every step's last tick held
-    # with it every failed banded tick is solved without the band, nothing holds, and the base
-    # leaves the circle's centre faster than the band's 0.05 m/s would let it
-    assert stats_on["qp_failures"] > 0 and stats_on["qp_band_released"] == stats_on["qp_failures"] and held_on == 0
-    assert moved_on > moved_off + 0.01, (moved_on, moved_off)
+    # the banded QP is infeasible; every failed banded tick is solved without the band, nothing
+    # holds, and the base leaves the circle's centre faster than the band would let it
+    assert stats["qp_failures"] > 0 and stats["qp_band_released"] == stats["qp_failures"] and held == 0
+    band_reach_m = cfg.base_freedom[0] * steps * cfg.waypoint_dt_s
+    assert moved > band_reach_m + 0.01, (moved, band_reach_m)

@@ -24,7 +24,7 @@ Per tick (``tick_dt_s`` = 10 ms), for each robot ``i``:
    heading frame, grippers get their commands.
 
 A QP failure (:class:`SolverError`) is first retried without the base band around the MPC
-reference (``qp_release_band``: limits, heading and barrier rows kept, so safety outranks tracking);
+reference (limits, heading and barrier rows kept, so safety outranks tracking);
 if that fails too it is turned into a safe hold for that tick (zero base twist, arm targets kept),
 or with ``qp_fallback="relax"`` into the solution of the QP whose rows (barriers, heading speed
 limits) are softened by penalised slacks; all are counted in :attr:`WholeBodyController.stats`.
@@ -56,33 +56,12 @@ from hclm_lerobot.wbc.kinematics import RobotKinematics
 from hclm_lerobot.wbc.locomotion import LocomotionConfig, LocomotionMode, make_locomotion
 from hclm_lerobot.wbc.barriers import Obstacle, keep_out_circle
 from hclm_lerobot.wbc.mpc import KinematicMPC, MPCConfig
-from hclm_lerobot.wbc.qp import (
-    Bounds,
-    Constraint,
-    Task,
-    VelocityQP,
-    VelocityQPConfig,
-    barrier_constraint,
-    base_velocity_task,
-    build_qp,
-    heading_velocity_constraint,
-    posture_task,
-    velocity_bounds,
-)
+from hclm_lerobot.wbc.qp import VelocityQP, VelocityQPConfig
+from hclm_lerobot.wbc.reactive import UNCONTROLLED_BASE_AXES, ReactiveQP
 
 N_ROBOTS = 2
-UNCONTROLLED_BASE_AXES = (2, 3, 4)  # v_z, ω_x, ω_y: held by the legs, not commanded
+__all__ = ["UNCONTROLLED_BASE_AXES", "WBCConfig", "WholeBodyController"]
 QP_FALLBACKS: tuple[str, ...] = ("hold", "relax")  # WBCConfig.qp_fallback
-# Closed-chain settings (arm servo scales while both grippers hold the shared object, and the
-# cooperative admittance): "compliant" is the default since session 10; "stiff" is the controller
-# that every earlier figure was measured with (docs/RESULTS.md §6). See WBCConfig.with_closed_chain;
-# the WBCConfig defaults are the "compliant" preset's values.
-CLOSED_CHAINS: tuple[str, ...] = ("compliant", "stiff")
-_CLOSED_CHAIN_PRESETS: dict[str, tuple[float, float, float, float]] = {
-    # (k_p scale, k_v scale, admittance damping [N·s/m], admittance deadband [N])
-    "compliant": (0.2, 0.2, 30.0, 1.0),
-    "stiff": (1.0, 1.0, 100.0, 2.0),
-}
 # Barrier tube on the legs [m]: the bundled walking policy's base stays within this of the
 # commanded path while detouring (docs/RESULTS.md §5: 1.4 cm measured into a 5 cm margin without it).
 LEGGED_TRACKING_MARGIN_M = 0.03
@@ -120,8 +99,8 @@ class WBCConfig:
     # feedback still integrates the static error away (q_cmd is an integrator, so the rod's weight
     # is held). docs/RESULTS.md §6: legged carrying 30–44 N -> 9–12 N peak with the admittance
     # below, EE tracking as with the stiff chain (× 0.03 gives 7–9 N but 1.5 cm median tracking error).
-    closed_chain_servo_kp_scale: float = _CLOSED_CHAIN_PRESETS["compliant"][0]
-    closed_chain_servo_kv_scale: float = _CLOSED_CHAIN_PRESETS["compliant"][1]
+    closed_chain_servo_kp_scale: float = 0.2
+    closed_chain_servo_kv_scale: float = 0.2
     qp_dcbf_gamma_per_tick: float = 0.05
     # The MPC's base reference is low-passed [Hz]; the twist sent to the legs has a deadband
     # (vx, vy [m/s], ωz [rad/s]) so a robot doing fine manipulation stands instead of stepping.
@@ -136,18 +115,16 @@ class WBCConfig:
     # inside a keep-out circle (h < 0, the legs lag the commanded base): the QP's one-tick DCBF asks
     # for ḣ >= γ_qp|h|/Δt = 5|h| /s, the MPC (same circle) plans the slower exit γ|h|/dt_mpc = 3|h| /s,
     # low-passed at base_cmd_cutoff_hz, and a ±0.05 m/s band cannot cover the difference.
-    # Only if that fails too does ``qp_fallback`` apply. False: straight to ``qp_fallback``.
-    qp_release_band: bool = True
+    # Only if that fails too does ``qp_fallback`` apply.
     # What a tick whose velocity QP is not solved (infeasible rows) executes: "hold" (zero base
     # twist, arm targets kept) or "relax" (the QP with its rows softened by slacks, always feasible:
     # VelocityQP.solve_relaxed; a hold only if that fails too).
     qp_fallback: str = "hold"
     qp: VelocityQPConfig = field(default_factory=VelocityQPConfig)
     mpc: MPCConfig = field(default_factory=MPCConfig)
-    # Yield 1/D = 1/30 m/(N·s) beyond a 1 N deadband: with the soft chain the faster yield no longer
-    # rings (with the stiff chain it did: D = 30 peaked at 35 N, D = 100 at 30 N; "stiff" preset).
-    admittance: AdmittanceConfig = field(default_factory=lambda: AdmittanceConfig(
-        damping_n_s_per_m=_CLOSED_CHAIN_PRESETS["compliant"][2], deadband_n=_CLOSED_CHAIN_PRESETS["compliant"][3]))
+    # Yield 1/D = 1/30 m/(N·s) beyond a 1 N deadband: with the soft chain the faster yield does not
+    # ring (with unit servo scales it does: D = 30 peaked at 35 N, D = 100 at 30 N).
+    admittance: AdmittanceConfig = field(default_factory=lambda: AdmittanceConfig(damping_n_s_per_m=30.0, deadband_n=1.0))
     admittance_return_s: float = 5.0  # time constant of the yield offsets' return [s]
     locomotion: LocomotionConfig = field(default_factory=LocomotionConfig)
     # Tube of the obstacle barriers [m]: the MPC and the QP plan the *commanded* base motion, which
@@ -179,16 +156,6 @@ class WBCConfig:
         for name in ("ee_pos_gain_1_s", "ee_rot_gain_1_s", "ee_weight", "base_weight", "arm_leash_rad"):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"{name}={getattr(self, name)!r} must be > 0")
-
-    def with_closed_chain(self, name: str) -> "WBCConfig":
-        """This config with the closed-chain preset ``name`` (:data:`CLOSED_CHAINS`): the arm servo
-        scales while the chain is closed and the admittance's damping and deadband; the rest of the
-        admittance config is kept. ``"stiff"`` is the controller of every figure before session 10."""
-        if name not in _CLOSED_CHAIN_PRESETS:
-            raise ConfigError(f"closed chain {name!r} must be one of {CLOSED_CHAINS}")
-        kp, kv, damping, deadband = _CLOSED_CHAIN_PRESETS[name]
-        adm = replace(self.admittance, damping_n_s_per_m=damping, deadband_n=deadband)
-        return replace(self, closed_chain_servo_kp_scale=kp, closed_chain_servo_kv_scale=kv, admittance=adm)
 
     @property
     def ticks_per_waypoint(self) -> int:
@@ -271,6 +238,13 @@ class WholeBodyController:
         self.scene = scene
         self.kin = [RobotKinematics() for _ in range(N_ROBOTS)]
         self.qp = [VelocityQP(cfg.qp) for _ in range(N_ROBOTS)]
+        self._reactive = [
+            ReactiveQP(cfg.qp, cfg.ee_weight, cfg.ee_rot_weight, cfg.base_weight, cfg.posture_weight,
+                       cfg.posture_gain_1_s, cfg.q_nominal_rad, cfg.base_freedom, cfg.qp_dcbf_gamma_per_tick)
+            for _ in range(N_ROBOTS)
+        ]
+        self._deadband = np.asarray(cfg.base_cmd_deadband)
+        self._qd_limit = cfg.qp.limits.velocity_limit[6:]
         self._barrier_cfg = cfg.barrier_mpc  # built once: each replace() re-validates the MPCConfig
         self.mpc = [KinematicMPC(self._barrier_cfg) for _ in range(N_ROBOTS)]
         self.admittance = CooperativeAdmittance(cfg.admittance)
@@ -388,42 +362,20 @@ class WholeBodyController:
             e_ee = np.concatenate(
                 [ff_v[i] + adm_twist[i, :3] + cfg.ee_pos_gain_1_s * err_p, ff_w[i] + adm_twist[i, 3:] + cfg.ee_rot_gain_1_s * err_r]
             )
-            w_ee = np.array([cfg.ee_weight] * 3 + [cfg.ee_rot_weight] * 3)
-            tasks = [
-                Task("ee", np.sqrt(w_ee)[:, None] * jac, np.sqrt(w_ee) * e_ee, 1.0),
-                base_velocity_task(np.array([base_cmd[i][0], base_cmd[i][1], 0, 0, 0, base_cmd[i][2]]), cfg.base_weight),
-                posture_task(q_arm[i], self._q_nom, cfg.posture_gain_1_s, cfg.posture_weight),
-            ]
-            bounds = velocity_bounds(q_arm[i], cfg.qp)
-            lb, ub = bounds.lower.copy(), bounds.upper.copy()
-            lb[list(UNCONTROLLED_BASE_AXES)] = 0.0
-            ub[list(UNCONTROLLED_BASE_AXES)] = 0.0
-            unbanded = None
-            if cfg.base_freedom is not None:
-                if cfg.qp_release_band:
-                    unbanded = Bounds(lb.copy(), ub.copy())  # for a failed tick's band release (_qp_fallback)
-                # The base follows the (filtered) MPC reference within a small band: the arm, not
-                # the legs, absorbs fast EE errors, and the QP plans with the base motion it will get.
-                band = np.asarray(cfg.base_freedom)
-                for axis, ref, width in zip((0, 1, 5), base_cmd[i], band, strict=True):
-                    lb[axis] = max(lb[axis], ref - width)
-                    ub[axis] = min(ub[axis], ref + width)
-                    if lb[axis] > ub[axis]:
-                        lb[axis] = ub[axis] = float(np.clip(ref, lb[axis], ub[axis]))
             yaw = float(quat_to_rpy(base[i][1])[2])
-            constraints = [heading_velocity_constraint(yaw, cfg.qp), *self._qp_barriers(i, base)]
-            problem = build_qp(tasks, Bounds(lb, ub), cfg.qp, constraints)
+            problem, unbanded = self._reactive[i].problem(
+                jac, e_ee, base_cmd[i], q_arm[i], yaw, base[i][0][:2], self._barrier_list(i, base))
             try:
                 nu = self.qp[i].solve(problem)
             except SolverError:
                 self.stats["qp_failures"] += 1
-                unbanded_problem = build_qp(tasks, unbanded, cfg.qp, constraints) if unbanded is not None else None
+                unbanded_problem = None if unbanded is None else problem._replace(lb=unbanded.lower, ub=unbanded.upper)
                 nu = self._qp_fallback(i, problem, unbanded_problem)
                 qp_failed[i] = nu is None
                 if nu is None:
                     nu = np.zeros(12)
             self._nu_cmd[i] = nu
-            self._execute(i, nu, jac, base[i], q_arm[i], target.gripper[i], hold=qp_failed[i], closed_chain=closed_chain)
+            self._execute(i, nu, jac, base[i], q_arm[i], yaw, target.gripper[i], hold=qp_failed[i], closed_chain=closed_chain)
         reactive_ms = (time.perf_counter() - t0) * 1e3
 
         scene.step()
@@ -455,7 +407,7 @@ class WholeBodyController:
     def _qp_fallback(self, i: int, problem, unbanded_problem=None) -> np.ndarray | None:
         """ν for a tick whose banded QP ``problem`` failed (None: hold this tick).
 
-        First ``unbanded_problem`` (the same QP without the base band; given with ``qp_release_band``),
+        First ``unbanded_problem`` (the same QP without the base band; None without a band),
         then the row-relaxed ``problem`` with ``qp_fallback="relax"``.
         """
         if unbanded_problem is not None:
@@ -481,14 +433,6 @@ class WholeBodyController:
         m = self._barrier_cfg
         rho = m.robot_radius_m + m.margin_m
         return [(base[1 - i][0][:2], m.partner_radius_m + rho), *(keep_out_circle(ob, rho) for ob in self.obstacles)]
-
-    def _qp_barriers(self, i: int, base) -> list[Constraint]:
-        """DCBF over one tick: ``∇hᵀ v_xy Δt >= −γ h`` for ``h = ‖p − c‖² − r²`` (circles).
-
-        Boxes use their circumscribed circle here (conservative); the MPC uses the superellipse.
-        """
-        cfg = self.config
-        return [barrier_constraint(base[i][0][:2], self._barrier_list(i, base), cfg.tick_dt_s, cfg.qp_dcbf_gamma_per_tick)]
 
     def wrist_wrench_world(self, i: int) -> np.ndarray:
         """Gravity-compensated wrench (6,) the held object exerts on gripper ``i`` (world, about the F/T site).
@@ -541,8 +485,8 @@ class WholeBodyController:
             self.scene.set_arm_servo_scale(i, kp, kv)
         self._soft_servos = soft
 
-    def _execute(self, i: int, nu: np.ndarray, jac: np.ndarray, base, q_arm: np.ndarray, gripper: float, hold: bool,
-                 closed_chain: bool = False) -> None:
+    def _execute(self, i: int, nu: np.ndarray, jac: np.ndarray, base, q_arm: np.ndarray, yaw: float, gripper: float,
+                 hold: bool, closed_chain: bool = False) -> None:
         cfg, scene = self.config, self.scene
         quat_b = base[1]
         qd = nu[6:].copy()
@@ -555,19 +499,18 @@ class WholeBodyController:
                 w_meas = quat_to_matrix(quat_b) @ w_body
                 d_base = np.concatenate([v_meas, w_meas]) - nu[:6]
                 qd -= base_motion_correction(jac) @ d_base
-            limit = cfg.qp.limits.velocity_limit[6:]
-            qd = np.clip(qd, -limit, limit)
-            self._q_cmd[i] = self._q_cmd[i] + qd * cfg.tick_dt_s
-            self._q_cmd[i] = np.clip(self._q_cmd[i], q_arm - cfg.arm_leash_rad, q_arm + cfg.arm_leash_rad)
+            limit = self._qd_limit
+            qd = np.minimum(np.maximum(qd, -limit), limit)  # np.clip's values, at less cost
+            q_cmd = self._q_cmd[i] + qd * cfg.tick_dt_s
+            self._q_cmd[i] = np.minimum(np.maximum(q_cmd, q_arm - cfg.arm_leash_rad), q_arm + cfg.arm_leash_rad)
             if cfg.servo_velocity_lead and not closed_chain:
                 self._q_lead[i] = self._servo_lag_s * qd
             else:
                 self._q_lead[i] = np.zeros(arx.N_ARM)
-            yaw = float(quat_to_rpy(quat_b)[2])
             c, s = np.cos(yaw), np.sin(yaw)
             vx, vy = nu[0], nu[1]
             twist = np.array([c * vx + s * vy, -s * vx + c * vy, nu[5]])
-            twist = np.where(np.abs(twist) < np.asarray(cfg.base_cmd_deadband), 0.0, twist)
+            twist = np.where(np.abs(twist) < self._deadband, 0.0, twist)
             self.locomotion[i].set_twist(twist)
         scene.set_arm_targets(i, self._q_cmd[i] + self._q_lead[i])
         scene.set_gripper(i, gripper)

@@ -380,34 +380,88 @@ def polish_active_set(problem: QPProblem, x: np.ndarray, z: np.ndarray, eps_abs:
     (``λ >= −10·eps_abs`` at upper, ``<= 10·eps_abs`` at lower bounds) and within 1e-6 of ``x``.
     A singular system (dependent active rows) or a failed check returns None.
     """
-    H, g, lb, ub, C = problem.H, problem.g, problem.lb, problem.ub, problem.C
-    n_in = C.shape[0]
-    z_box = z[n_in:]
-    on = np.abs(z_box) > _DUAL_ZERO
-    up = z_box > 0.0
+    nu, _ = _polish(problem, x, z, eps_abs)
+    return nu
+
+
+def _polish(
+    problem: QPProblem, x: np.ndarray, z: np.ndarray, eps_abs: float
+) -> tuple[np.ndarray | None, tuple[tuple[int, bool], ...] | None]:
+    """:func:`polish_active_set` and the active box set it used (None when rows were active)."""
+    n_in = problem.C.shape[0]
     tol = 10.0 * eps_abs
-    if n_in and (np.abs(z[:n_in]) > _DUAL_ZERO).any():
-        return _polish_with_rows(problem, x, z, on, up, tol)
-    # Only bounds active (the usual case). Fixing the active entries B at their bounds leaves
-    # H_FF ν_F = −g_F − H_FB ν_B for the free ones F; written as one symmetric positive definite
-    # system (rows and columns of B replaced by the identity) for LAPACK's Cholesky solve.
-    nu_b = np.where(on, np.where(up, ub, lb), 0.0)
-    K = H.copy()
-    K[on] = 0.0
-    K[:, on] = 0.0
-    K[on, on] = 1.0
-    rhs = -g - H @ nu_b
-    rhs[on] = nu_b[on]
+    zl = z.tolist()
+    if n_in and any(abs(v) > _DUAL_ZERO for v in zl[:n_in]):
+        z_box = z[n_in:]
+        return _polish_with_rows(problem, x, z, np.abs(z_box) > _DUAL_ZERO, z_box > 0.0, tol), None
+    z_box = zl[n_in:]
+    signs = tuple((k, z_box[k] > 0.0) for k in range(len(z_box)) if abs(z_box[k]) > _DUAL_ZERO)
+    nu, grad = _box_kkt(problem, signs)
+    if nu is None or any((-grad[k] if is_up else grad[k]) < -tol for k, is_up in signs):
+        return None, signs
+    if not _primal_ok(problem, nu, x, tol):
+        return None, signs
+    return nu, signs
+
+
+def _box_kkt(problem: QPProblem, signs: tuple[tuple[int, bool], ...]) -> tuple[np.ndarray | None, list[float]]:
+    """The minimiser with the box entries ``signs`` ((index, at upper bound), ...) fixed at their
+    bounds, and the gradient ``Hν + g`` there (whose negation at B is the bound multipliers).
+
+    Fixing the active entries B leaves ``H_FF ν_F = −g_F − H_FB ν_B`` for the free ones F,
+    written as one symmetric positive definite system (rows and columns of B replaced by the
+    identity) for LAPACK's Cholesky solve. ``(None, [])`` if the factorisation fails.
+    """
+    H, g = problem.H, problem.g
+    on, up, keep, eye_on = _box_pattern(signs, H.shape[0])
+    nu_b = np.where(on, np.where(up, problem.ub, problem.lb), 0.0)
+    K = np.where(keep, H, eye_on)
+    rhs = np.where(on, nu_b, -g - H @ nu_b)
     _, nu, info = _dposv(K, rhs)
     if info != 0:
+        return None, []
+    nu = np.where(on, nu_b, nu)
+    return nu, (H @ nu + g).tolist()
+
+
+def active_set_solution(problem: QPProblem, signs: tuple[tuple[int, bool], ...], margin: float) -> np.ndarray | None:
+    """The minimiser of ``problem`` if ``signs`` (a box active set, as :func:`polish_active_set` forms
+    it) is its active set with room to spare, else None.
+
+    With B fixed at its bounds (:func:`_box_kkt`) the point is the optimum if it is strictly
+    feasible off B — every free entry at least ``margin`` inside its bounds, every row at least
+    ``margin`` inside its interval — and every multiplier of B is at least ``margin`` of the
+    sign its bound needs (the KKT conditions, kept away from degeneracy, where a solver could
+    see another active set).
+    """
+    nu, grad = _box_kkt(problem, signs)
+    if nu is None or any((-grad[k] if is_up else grad[k]) < margin for k, is_up in signs):
         return None
-    nu[on] = nu_b[on]
-    # Box multipliers λ_B = −(H ν + g)_B: >= 0 at upper, <= 0 at lower bounds.
-    grad = H @ nu + g
-    dual_ok = not (np.where(up, -grad, grad)[on] < -tol).any()
-    if not (dual_ok and _primal_ok(problem, nu, x, tol)):
+    on = _box_pattern(signs, problem.H.shape[0])[0]
+    slack = np.minimum(nu - problem.lb, problem.ub - nu)
+    if not (np.where(on, np.inf, slack).min() >= margin):  # False for NaN too
         return None
+    if problem.C.shape[0]:
+        c_nu = problem.C @ nu
+        if not (np.minimum(c_nu - problem.l, problem.u - c_nu).min() >= margin):
+            return None
     return nu
+
+
+@functools.lru_cache(maxsize=256)
+def _box_pattern(signs: tuple[tuple[int, bool], ...], n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Masks of one active box set ``signs`` ((index, at upper bound), ...) of ``n`` variables:
+    ``on`` (n,) active, ``up`` (n,) at the upper bound, ``keep`` (n, n) the entries of ``H`` outside
+    the active rows and columns, ``eye_on`` (n, n) the identity on the active diagonal (read-only)."""
+    on = np.zeros(n, dtype=bool)
+    up = np.zeros(n, dtype=bool)
+    for k, is_up in signs:
+        on[k], up[k] = True, is_up
+    keep = ~(on[:, None] | on[None, :])
+    eye_on = np.diag(on.astype(float))
+    for arr in (on, up, keep, eye_on):
+        arr.setflags(write=False)
+    return on, up, keep, eye_on
 
 
 def _primal_ok(problem: QPProblem, nu: np.ndarray, x: np.ndarray, tol: float) -> bool:
@@ -487,6 +541,9 @@ def row_violation(problem: QPProblem, nu: np.ndarray) -> float:
 
 
 _SNAP = 2.0**36  # 1 / the grid the QP solution is snapped to (see VelocityQP.solve)
+# Room [ν units; multiplier units] by which the previous active set must hold to be reused
+# (VelocityQP.solve): proxsuite's duals of active bounds were >= 6.5e-6 over a legged episode.
+ACTIVE_SET_MARGIN = 1e-6
 
 
 def _new_solver(p: QPProblem, cfg: VelocityQPConfig) -> proxsuite.proxqp.dense.QP:
@@ -525,12 +582,15 @@ class VelocityQP:
         self.cfg = cfg if cfg is not None else VelocityQPConfig()
         self._qp: proxsuite.proxqp.dense.QP | None = None
         self._n_in = -1
+        self._signs: tuple[tuple[int, bool], ...] | None = None  # the last solution's active box set
         self.polished = False  # whether the last solve's result came from the active-set polish
+        self.reused_active_set = False  # whether it came from the previous solve's active set
 
     def reset(self) -> None:
-        """Forget the solver object and its warm start (the next solve is cold)."""
+        """Forget the solver object, its warm start and the last active set (the next solve is cold)."""
         self._qp = None
         self._n_in = -1
+        self._signs = None
 
     def _init(self, p: QPProblem) -> None:
         self._qp, self._n_in = _new_solver(p, self.cfg), p.C.shape[0]
@@ -539,7 +599,19 @@ class VelocityQP:
         """Return ν (12,) minimising ``problem``; raises :class:`SolverError` if it is not solved.
 
         The result is clipped into ``[lb, ub]`` (removes the solver's ``eps_abs`` overshoot).
+
+        The active set of the previous solution is tried first (:func:`active_set_solution`,
+        margin :data:`ACTIVE_SET_MARGIN`): where it still holds with room to spare, its KKT point
+        is the optimum — the point the polish of proxsuite's solution gives, since both solve the
+        same system — and proxsuite is not called (most ticks: the set changes when a bound or
+        the band starts or stops binding).
         """
+        self.reused_active_set = False
+        if self._signs is not None and problem.C.shape[0] == self._n_in:
+            nu = active_set_solution(problem, self._signs, ACTIVE_SET_MARGIN)
+            if nu is not None:
+                self.polished = self.reused_active_set = True
+                return self._snap(problem, nu)
         if self._qp is None or problem.C.shape[0] != self._n_in:
             self._init(problem)
         else:
@@ -577,12 +649,20 @@ class VelocityQP:
         # eps_abs) stays for the fallback path.
         return self._finish(problem, nu, np.asarray(self._qp.results.z, dtype=float))
 
-    def _finish(self, problem: QPProblem, x: np.ndarray, z: np.ndarray) -> np.ndarray:
-        """Polish (if it checks), snap to the 2^-36 grid and clip into ``[lb, ub]``."""
-        polished = polish_active_set(problem, x, z, self.cfg.eps_abs)
+    def _finish(self, problem: QPProblem, x: np.ndarray, z: np.ndarray, keep_active_set: bool = True) -> np.ndarray:
+        """Polish (if it checks), snap to the 2^-36 grid and clip into ``[lb, ub]``; with
+        ``keep_active_set`` the polished point's box active set is kept for the next solve."""
+        polished, signs = _polish(problem, x, z, self.cfg.eps_abs)
         self.polished = polished is not None
+        if keep_active_set:
+            self._signs = signs if polished is not None else None
         if polished is not None:
             x = polished
+        return self._snap(problem, x)
+
+    @staticmethod
+    def _snap(problem: QPProblem, x: np.ndarray) -> np.ndarray:
+        """``x`` on the 2^-36 grid, clipped into ``[lb, ub]``."""
         x = np.round(x * _SNAP) / _SNAP
         return np.minimum(np.maximum(x, problem.lb, out=x), problem.ub, out=x)  # clip into [lb, ub]
 
@@ -601,5 +681,5 @@ class VelocityQP:
         x = np.array(qp.results.x, dtype=float)
         if qp.results.info.status != proxsuite.proxqp.PROXQP_SOLVED or x.shape != (relaxed.H.shape[0],) or not np.isfinite(x).all():
             raise SolverError(f"relaxed velocity QP not solved (status {qp.results.info.status})")
-        nu = self._finish(relaxed, x, np.asarray(qp.results.z, dtype=float))[:N_V].copy()
+        nu = self._finish(relaxed, x, np.asarray(qp.results.z, dtype=float), keep_active_set=False)[:N_V].copy()
         return nu, row_violation(problem, nu)
