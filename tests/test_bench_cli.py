@@ -1,6 +1,6 @@
 """``hclm-bench --quick --json``: one JSON object on the last stdout line with the contract's keys.
 
-Only keys and types are checked, never the values: timings are not asserted in tests.
+Only keys, types and the --against arithmetic are checked, never the timings themselves.
 """
 
 from __future__ import annotations
@@ -13,6 +13,8 @@ import sys
 from pathlib import Path
 
 import pytest
+
+from hclm_lerobot.scripts.bench import FIGURES, speedups
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
@@ -29,7 +31,7 @@ def bench_result() -> dict:
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "HF_HUB_OFFLINE": "1"}
     proc = subprocess.run(
         [*_bench_command(), "--quick", "--json", "--seconds", "0.5"],
-        cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=600,
+        cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=1200,
     )
     assert proc.returncode == 0, proc.stderr[-4000:]
     lines = [line for line in proc.stdout.splitlines() if line.strip()]
@@ -42,25 +44,49 @@ def _is_number(x) -> bool:
 
 
 def test_bench_json_has_the_contract_keys_and_types(bench_result):
-    """DESIGN.md's contract: wbc_tick_ms and mpc_solve_ms as {median, p99}, the scalar figures,
-    policy_chunk_ms as {median}, and the machine description."""
+    """Every figure of the speed table: timings as {median, p99}, rates as numbers, the machine description."""
     r = bench_result
-    for key in ("wbc_tick_ms", "mpc_solve_ms"):
+    for key in ("wbc_tick_ms", "mpc_solve_ms", "mpc_solve_ms_per_robot", "render_ms_per_frame", "render_ms_single_camera",
+                "render_third_person_ms", "policy_chunk_ms", "policy_chunk_ms_image", "policy_train_step_ms",
+                "policy_train_step_ms_image"):
         assert isinstance(r[key], dict), key
-        assert _is_number(r[key]["median"]) and _is_number(r[key]["p99"]), key
-    for key in ("sim_realtime_factor", "render_ms_per_frame", "dataset_frames_per_s"):
-        assert _is_number(r[key]), key
-    assert isinstance(r["policy_chunk_ms"], dict) and _is_number(r["policy_chunk_ms"]["median"])
+        assert _is_number(r[key]["median"]) and _is_number(r[key]["p99"]) and r[key]["median"] > 0, key
+    for key in ("sim_realtime_factor", "dataset_frames_per_s", "record_frames_per_s", "policy_train_step_ratio_image"):
+        assert _is_number(r[key]) and r[key] > 0, key
+    assert r["policy_chunk_ms"]["num_action_samples"] >= 1
+    assert r["policy_train_step_ms"]["batch"] == 64 and r["policy_train_step_ms_image"]["batch"] == 64
+    assert r["policy_state_only"]["use_images"] is False and r["policy_state_only"]["use_env_state"] is True
+    assert r["policy_image"]["use_images"] is True
+    assert r["render"]["image_hw"] == [128, 128] and r["render"]["cameras_per_pass"] == 2
+    assert r["record"]["images"] is True and r["record"]["frames"] >= 2
+    assert r["eval_jobs_speedup"] is None and r["eval_jobs"]["skipped"] == "--quick"
     assert isinstance(r["cores"], int) and r["cores"] >= 1
     for key in ("machine", "mujoco", "torch"):
         assert isinstance(r[key], str) and r[key], key
     assert r["quick"] is True
 
 
+def test_speedups_divide_times_and_rates_the_right_way():
+    """REV's time / this time for timings, this rate / REV's rate for rates; a figure REV lacks is
+    compared with its fallback (one camera alone = REV's per-frame figure) or left out."""
+    this = {"render_ms_per_frame": {"median": 2.0}, "render_ms_single_camera": {"median": 4.0},
+            "sim_realtime_factor": 6.0, "policy_chunk_ms": {"median": 40.0}, "wbc_tick_ms": {"median": 0.5}}
+    other = {"render_ms_per_frame": {"median": 14.0}, "sim_realtime_factor": 3.0, "policy_chunk_ms": {"median": 80.0}}
+    s = speedups(this, other)
+    assert s == {"render_ms_per_frame": 7.0, "render_ms_single_camera": 3.5, "sim_realtime_factor": 2.0, "policy_chunk_ms": 2.0}
+    assert {name for name, _ in FIGURES} >= set(s)
+
+
+def test_bench_rejects_unknown_sections():
+    proc = subprocess.run([*_bench_command(), "--sections", "wbc,nope"], cwd=REPO_ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "nope" in proc.stderr
+
+
 def test_bench_help_exits_cleanly():
     proc = subprocess.run([*_bench_command(), "--help"], cwd=REPO_ROOT, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0
-    assert "--quick" in proc.stdout and "--json" in proc.stdout and "--seconds" in proc.stdout
+    for flag in ("--quick", "--json", "--seconds", "--sections", "--against"):
+        assert flag in proc.stdout, flag
 
 
 def test_progress_reports_into_a_log_file_too():

@@ -5,8 +5,10 @@ import pytest
 
 from hclm_lerobot.errors import ConfigError, SimulationError
 from hclm_lerobot.sim import arx5_params as arx
-from hclm_lerobot.sim.camera import FisheyeConfig, fisheye_maps
-from hclm_lerobot.sim.scene import DualRobotScene, SceneConfig
+from hclm_lerobot.sim.camera import FisheyeConfig, FisheyeRemap, fisheye_maps, pinhole_to_fisheye
+from hclm_lerobot.sim.render import OffscreenView, RenderQuality
+from hclm_lerobot.sim.render_meshes import obj_bytes, parse_obj, reduce_mesh
+from hclm_lerobot.sim.scene import WRIST_GEOMGROUP, DualRobotScene, SceneConfig
 from hclm_lerobot.wbc.locomotion import LocomotionConfig, make_locomotion
 
 SEPARATED = ((0.0, 0.0, 0.0), (0.0, 1.5, 0.0))
@@ -51,7 +53,168 @@ def test_fisheye_centre_ray_maps_to_render_centre():
     assert my[32, 32] == pytest.approx((rh - 1) / 2, abs=1e-3)
 
 
-@pytest.mark.parametrize("bad", [dict(arena="garage"), dict(physics_dt_s=0.0015, control_dt_s=0.01)])
+def _kannala_brandt_theta(theta_d: float, k: tuple[float, ...]) -> float:
+    """θ with θ (1 + k1 θ² + k2 θ⁴ + k3 θ⁶ + k4 θ⁸) = θ_d, by bisection (monotone on [0, π/2])."""
+    lo, hi = 0.0, np.pi / 2
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        if mid * (1 + k[0] * mid**2 + k[1] * mid**4 + k[2] * mid**6 + k[3] * mid**8) < theta_d:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def test_fisheye_maps_match_an_independent_projection():
+    """Every 7th output pixel: invert the Kannala–Brandt radius by bisection, project the ray into
+    the pinhole render (f = (h/2) / tan(fovy/2)) and compare with fisheye_maps (OpenCV's undistort)."""
+    cfg = FisheyeConfig()
+    mx, my, valid = fisheye_maps(cfg)
+    k = cfg.camera_matrix()
+    f, cx, cy = k[0, 0], k[0, 2], k[1, 2]
+    rh, rw = cfg.render_hw
+    f_render = (rh / 2) / np.tan(np.radians(cfg.render_fovy_deg) / 2)
+    checked = 0
+    for v in range(0, cfg.height, 7):
+        for u in range(0, cfg.width, 7):
+            theta_d = np.hypot(u - cx, v - cy) / f
+            phi = np.arctan2(v - cy, u - cx)
+            theta = _kannala_brandt_theta(theta_d, cfg.distortion)
+            inside = theta_d <= np.radians(cfg.fisheye_fov_deg) / 2  # the mask: distorted angle within the half field of view
+            x = f_render * np.tan(theta) * np.cos(phi) + (rw - 1) / 2
+            y = f_render * np.tan(theta) * np.sin(phi) + (rh - 1) / 2
+            inside = inside and 0 <= x <= rw - 1 and 0 <= y <= rh - 1
+            assert bool(valid[v, u]) == inside, (u, v)
+            if inside:
+                assert mx[v, u] == pytest.approx(x, abs=2e-3) and my[v, u] == pytest.approx(y, abs=2e-3), (u, v)
+                checked += 1
+    assert checked > 200
+
+
+def _smooth_image(rh: int, rw: int, phase: float) -> np.ndarray:
+    yy, xx = np.mgrid[0:rh, 0:rw]
+    img = np.stack([127 + 120 * np.sin(xx / 9 + phase), 127 + 120 * np.cos(yy / 7 - phase), 127 + 100 * np.sin((xx + yy) / 13)], -1)
+    return img.astype(np.uint8)
+
+
+def test_fisheye_remap_fixed_point_side_by_side_and_flip_match_the_float_remap():
+    """Two views side by side in one bottom-up buffer, remapped in one fixed-point call, equal the
+    float-map bilinear remap of each top-down view within one grey level, and black outside the circle."""
+    import cv2
+
+    cfg = FisheyeConfig()
+    rh, rw = cfg.render_hw
+    views = [_smooth_image(rh, rw, 0.0), _smooth_image(rh, rw, 1.3)]
+    mx, my, valid = fisheye_maps(cfg)
+    buffer = np.ascontiguousarray(np.concatenate(views, axis=1)[::-1])  # OpenGL rows: bottom-up
+    out = FisheyeRemap(cfg, n_views=2, bottom_up=True)(buffer)
+    assert out.shape == (2, cfg.height, cfg.width, 3) and out.dtype == np.uint8
+    for k, view in enumerate(views):
+        expected = cv2.remap(view, mx, my, interpolation=cv2.INTER_LINEAR)
+        diff = np.abs(out[k].astype(int) - expected)[valid]
+        assert diff.max() <= 2 and diff.mean() < 0.6, (k, diff.max(), diff.mean())
+        assert np.all(out[k][~valid] == 0)
+        assert np.array_equal(pinhole_to_fisheye(view, cfg), FisheyeRemap(cfg, 1, bottom_up=False)(view)[0])
+    with pytest.raises(ConfigError):
+        FisheyeRemap(cfg, n_views=2)(views[0])
+
+
+def test_one_pass_wrist_render_equals_separate_renders(scene):
+    """render_wrists draws both pinhole views side by side in one framebuffer; each fisheye image
+    equals the camera rendered alone (a rare rasterisation tie may move one grey level)."""
+    scene.reset(SEPARATED)
+    scene.step(30)
+    both = scene.render_wrists()
+    for i in (0, 1):
+        alone = scene.render_wrist(i)
+        diff = np.abs(both[i].astype(int) - alone)
+        assert diff.max() <= 1 and diff.mean() < 1e-3, (i, diff.max(), diff.mean())
+    assert np.abs(both[0].astype(int) - both[1]).mean() > 1.0  # two different cameras
+
+
+def test_offscreen_view_leaves_the_model_visual_settings_alone(scene):
+    m = scene.model
+    before = (m.vis.global_.offwidth, m.vis.global_.offheight, m.vis.quality.offsamples, m.vis.quality.numslices, m.vis.quality.numstacks)
+    view = OffscreenView(m, 40, 30, WRIST_GEOMGROUP, RenderQuality(multisamples=0, num_slices=8, num_stacks=4), n_views=3)
+    from hclm_lerobot.sim.render import fixed_camera
+
+    pixels = view.render(scene.data, [fixed_camera(h.camera) for h in scene.robots])
+    assert pixels.shape == (40, 60, 3)
+    view.close()
+    after = (m.vis.global_.offwidth, m.vis.global_.offheight, m.vis.quality.offsamples, m.vis.quality.numslices, m.vis.quality.numstacks)
+    assert before == after
+    with pytest.raises(ConfigError):
+        RenderQuality(multisamples=3)
+
+
+def _uv_sphere_obj(radius: float, n_lat: int, n_lon: int) -> bytes:
+    """A UV sphere written like the Go2 exports: every face corner its own 'v' line."""
+    lines, k = [], 0
+    lat = np.linspace(0, np.pi, n_lat + 1)
+    lon = np.linspace(0, 2 * np.pi, n_lon + 1)
+
+    def p(i, j):
+        return radius * np.array([np.sin(lat[i]) * np.cos(lon[j]), np.sin(lat[i]) * np.sin(lon[j]), np.cos(lat[i])])
+
+    for i in range(n_lat):
+        for j in range(n_lon):
+            for tri in ((p(i, j), p(i + 1, j), p(i + 1, j + 1)), (p(i, j), p(i + 1, j + 1), p(i, j + 1))):
+                lines += [f"v {x:.9f} {y:.9f} {z:.9f}" for x, y, z in tri]
+                lines.append(f"f {k + 1}/{k + 1}/{k + 1} {k + 2}/{k + 2}/{k + 2} {k + 3}/{k + 3}/{k + 3}")
+                k += 3
+    return ("\n".join(lines) + "\n").encode()
+
+
+def _volume(v: np.ndarray, f: np.ndarray) -> float:
+    """Σ over triangles of det[a, b, c] / 6 (divergence theorem)."""
+    return float(np.abs(np.einsum("ij,ij->i", v[f[:, 0]], np.cross(v[f[:, 1]], v[f[:, 2]])).sum()) / 6)
+
+
+def test_reduced_render_mesh_keeps_the_surface():
+    """Quadric simplification of a 6,400-triangle sphere (radius R) to 20 %: about 1,280 triangles,
+    every vertex within 2.5 % of R from the sphere, the enclosed volume within 3 % of the original's."""
+    radius = 0.1
+    v, f = parse_obj(_uv_sphere_obj(radius, 40, 80))
+    assert f.shape == (6400, 3) and v.shape == (19200, 3)
+    welded_v, welded_f = reduce_mesh(v, f, 1.0)
+    assert len(welded_v) == 39 * 80 + 2 and len(welded_f) == 6400  # corners merged (39 rings + 2 poles), faces kept
+    rv, rf = reduce_mesh(v, f, 0.2)
+    assert 1100 <= len(rf) <= 1400
+    assert np.all(np.abs(np.linalg.norm(rv, axis=1) - radius) < 0.025 * radius)
+    assert _volume(rv, rf) == pytest.approx(_volume(welded_v, welded_f), rel=0.03)
+    assert _volume(*parse_obj(obj_bytes(rv, rf))) == pytest.approx(_volume(rv, rf), rel=1e-5)  # round trip
+    assert 500 <= len(reduce_mesh(v, f, 0.1)[1]) <= 800
+
+
+def test_reduced_render_meshes_leave_the_dynamics_bit_identical():
+    """The Go2 visual meshes at 10 % of their triangles (the default) against the originals: the
+    mesh geoms never collide, inertial arrays are equal and 2 s of physics is bit-identical."""
+    import mujoco
+
+    full = DualRobotScene(SceneConfig(render_mesh_keep_fraction=1.0))
+    reduced = DualRobotScene(SceneConfig())
+    try:
+        mf, mr = full.model, reduced.model
+        assert mr.nmeshface < 0.15 * mf.nmeshface
+        meshes = mf.geom_type == mujoco.mjtGeom.mjGEOM_MESH
+        assert meshes.sum() == 66 and mf.geom_contype[meshes].max() == 0 and mf.geom_conaffinity[meshes].max() == 0
+        for name in ("body_mass", "body_inertia", "body_ipos", "body_iquat", "geom_contype", "geom_conaffinity", "dof_armature"):
+            assert np.array_equal(getattr(mf, name), getattr(mr, name)), name
+        assert np.array_equal(mf.geom_size[~meshes], mr.geom_size[~meshes])
+        for s in (full, reduced):
+            s.reset(SEPARATED)
+            s.clear_substep_callbacks()
+            s.set_arm_targets(0, arx.Q_NOMINAL + 0.3)
+        full.step(200)
+        reduced.step(200)
+        assert np.array_equal(full.data.qpos, reduced.data.qpos)
+        assert np.array_equal(full.data.qvel, reduced.data.qvel)
+    finally:
+        full.close()
+        reduced.close()
+
+
+@pytest.mark.parametrize("bad", [dict(arena="garage"), dict(physics_dt_s=0.0015, control_dt_s=0.01), dict(render_mesh_keep_fraction=0.0)])
 def test_bad_scene_config_raises(bad):
     with pytest.raises(ConfigError):
         SceneConfig(**bad)

@@ -1,7 +1,8 @@
 """``hclm-bench``: timings of every layer of the stack, measured on the real code.
 
-Sections (each printed on stderr as it runs; ``--json`` prints one JSON object as the last
-stdout line):
+Sections (``--sections``, all by default; each printed on stderr as it runs; ``--json`` prints
+one JSON object as the last stdout line). Every timing is ``{"median", "p99", "n"}`` in ms unless
+it is a rate:
 
 * **wbc**: both robots in legged mode walk forward while their arms move, driven through the
   100 Hz :class:`~hclm_lerobot.wbc.controller.WholeBodyController` (MPC every
@@ -9,30 +10,48 @@ stdout line):
   beside the path) for ``--seconds`` of simulated time, no rendering. Gives
 
   - ``wbc_tick_ms``: the reactive layer of one tick, both robots (kinematics + admittance + QP +
-    execution: :attr:`TickInfo.reactive_ms`), ``{"median", "p99"}``;
+    execution: :attr:`TickInfo.reactive_ms`);
   - ``mpc_solve_ms``: one MPC solve of both robots together (:attr:`TickInfo.mpc_ms` on the ticks
-    that solve), ``{"median", "p99"}``; ``mpc_solve_ms_per_robot`` one robot's solve;
+    that solve); ``mpc_solve_ms_per_robot`` one robot's solve;
   - ``sim_realtime_factor``: simulated seconds / wall seconds of the whole loop (physics at
     1 kHz, locomotion policies, WBC incl. MPC).
 
-* **render**: ``render_ms_per_frame``, the median time of one wrist fisheye frame
-  (:meth:`DualRobotScene.render_wrist`).
-* **policy**: ``policy_chunk_ms`` ``{"median"}``, one ``predict_action_chunk`` of the default
-  :class:`HCLMDiffusionConfig` (two wrist cameras at 128x128, resnet18 without weights, DDIM
-  steps as configured) on the CPU, history queues filled, after a warm-up.
+* **render**: ``render_ms_per_frame``, one 128x128 wrist fisheye frame as observations make them:
+  :meth:`DualRobotScene.render_wrists` (both cameras in one pass, remap included) divided by the
+  number of cameras; ``render_ms_single_camera``, :meth:`DualRobotScene.render_wrist` of one
+  camera alone; ``render_third_person_ms``, the 640x360 view of ``hclm-demo``.
+* **policy**: ``policy_chunk_ms``, one ``predict_action_chunk`` of the state-only policy (the
+  privileged one, ``use_images=False, use_env_state=True``) at the config's default K
+  (``num_action_samples``) and DDIM steps; ``policy_chunk_ms_image``, the same for the default
+  config (wrist images). CPU, B = 1, after a warm-up.
+* **train**: ``policy_train_step_ms`` / ``policy_train_step_ms_image``: one optimiser step at batch
+  64 (forward, backward, AdamW, EMA) of the same two configs; ``policy_train_step_ratio_image``
+  is the image step over the state-only one.
 * **dataset**: ``dataset_frames_per_s``, frames of the dual-robot schema written to a
-  ``LeRobotDataset`` in a temporary directory per second, ``save_episode`` and ``finalize``
-  included.
+  ``LeRobotDataset`` (``save_episode`` and ``finalize`` included).
+* **record**: ``record_frames_per_s``, ``hclm-record``'s recorder on one legged expert episode
+  with both wrist cameras stored as video, everything included.
+* **jobs**: ``eval_jobs_speedup``, ``hclm-eval --policy expert`` wall time with ``--jobs 1`` over
+  ``--jobs 2`` on the same seeds (and whether the outcomes are the same); skipped in ``--quick``.
 
-Timings are medians over the run; other processes on the machine move them. ``cores``,
-``machine`` and the library versions are part of the output so numbers can be compared.
+``--against REV`` runs the same bench of the git revision ``REV`` (checked out in a temporary
+worktree, run with this interpreter and ``PYTHONPATH`` at that tree) in the same run, then this
+tree's, and reports ``against.speedup``: for each figure both revisions report, how many times
+faster this tree is (REV's time / this time, or this rate / REV's rate).
+
+Timings are medians over the run; other processes on the machine move them, so compare revisions
+side by side with ``--against``. ``cores``, ``machine`` and the library versions are part of the
+output.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
 import os
 import platform
+import subprocess
 import sys
 import tempfile
 import time
@@ -55,13 +74,35 @@ ARM_YAW_SWING_RAD = 0.25  # amplitude of the EE target's rotation about world z
 ROBOT_START = ((0.0, 0.0, 0.0), (0.0, 1.5, 0.0))  # (x, y, yaw) per robot
 # Two obstacles beside the robots' paths (in the MPC's and the QP's barrier lists, not in physics).
 OBSTACLES = (((1.2, -0.8), 0.2), ((1.2, 2.3), 0.2))
+SECTIONS = ("wbc", "render", "policy", "train", "dataset", "record", "jobs")
+# (figure, True when larger is better); figures both revisions report are compared by --against.
+FIGURES = (
+    ("render_ms_per_frame", False), ("render_ms_single_camera", False), ("render_third_person_ms", False),
+    ("wbc_tick_ms", False), ("mpc_solve_ms", False), ("mpc_solve_ms_per_robot", False), ("sim_realtime_factor", True),
+    ("policy_chunk_ms", False), ("policy_chunk_ms_image", False), ("policy_train_step_ms", False),
+    ("policy_train_step_ms_image", False), ("dataset_frames_per_s", True), ("record_frames_per_s", True),
+)
+# A figure REV does not report under its own name is compared with the one it measured the same way.
+FIGURE_FALLBACK = {"render_ms_single_camera": "render_ms_per_frame"}
+
+
+def _sizes(quick: bool) -> dict[str, int]:
+    if quick:
+        return {"render_frames": 10, "third_person_frames": 2, "policy_chunks": 2, "train_steps": 1, "dataset_frames": 10,
+                "record_steps": 4, "jobs_trials": 0, "jobs_steps": 0}
+    return {"render_frames": 100, "third_person_frames": 10, "policy_chunks": 10, "train_steps": 5, "dataset_frames": 200,
+            "record_steps": 100, "jobs_trials": 4, "jobs_steps": 150}
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hclm-bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--quick", action="store_true", help="fewer samples everywhere (finishes in < 60 s)")
+    p.add_argument("--quick", action="store_true", help="fewer samples everywhere, no --jobs run (about a minute)")
     p.add_argument("--seconds", type=float, default=None,
                    help="simulated seconds of the WBC run (default 10, or 3 with --quick)")
+    p.add_argument("--sections", default=",".join(SECTIONS),
+                   help=f"comma-separated sections to run (default all: {','.join(SECTIONS)})")
+    p.add_argument("--against", default=None, metavar="REV",
+                   help="also bench git revision REV (temporary worktree, this interpreter) and report the speed-ups")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last stdout line")
     return p
 
@@ -74,15 +115,6 @@ def _log(msg: str) -> None:
 def _stats(samples_ms) -> dict[str, float]:
     a = np.asarray(samples_ms, dtype=float)
     return {"median": round(float(np.median(a)), 4), "p99": round(float(np.percentile(a, 99)), 4), "n": int(a.size)}
-
-
-def _median_ms(fn: Callable[[], object], n: int) -> float:
-    times = []
-    for _ in range(n):
-        t0 = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - t0) * 1e3)
-    return float(np.median(times))
 
 
 # ------------------------------------------------------------------------------------------ wbc
@@ -161,137 +193,164 @@ def bench_wbc(sim_seconds: float) -> dict:
 
 
 # --------------------------------------------------------------------------------------- render
-def bench_render(n_frames: int) -> dict:
+def bench_render(n_frames: int, n_third: int) -> dict:
+    """Wrist frames of the standing robots (both cameras per pass, and one alone), and the third-person view."""
     from hclm_lerobot.sim.scene import DualRobotScene
 
     scene = DualRobotScene()
     scene.reset(ROBOT_START)
-    img = scene.render_wrist(0)  # creates the renderer (not timed)
-    times = []
+    images = scene.render_wrists()  # creates the context (not timed)
+    n_cam = len(images)
+    pair_ms = []
+    for _ in range(max(1, n_frames // n_cam)):
+        t0 = time.perf_counter()
+        scene.render_wrists()
+        pair_ms.append((time.perf_counter() - t0) * 1e3 / n_cam)
+    single_ms = []
     for k in range(n_frames):
         t0 = time.perf_counter()
-        scene.render_wrist(k % 2)
-        times.append((time.perf_counter() - t0) * 1e3)
+        scene.render_wrist(k % n_cam)
+        single_ms.append((time.perf_counter() - t0) * 1e3)
+    third = scene.render_third_person()
+    third_ms = []
+    for _ in range(n_third):
+        t0 = time.perf_counter()
+        scene.render_third_person()
+        third_ms.append((time.perf_counter() - t0) * 1e3)
+    cfg = scene.config
     scene.close()
-    return {"render_ms_per_frame": round(float(np.median(times)), 3), "render_hw": list(img.shape[:2])}
-
-
-# --------------------------------------------------------------------------------------- policy
-def bench_policy(n_chunks: int) -> dict:
-    import torch
-
-    from lerobot.configs import FeatureType, PolicyFeature
-
-    from hclm_lerobot.datasets import schema
-    from hclm_lerobot.policies.hclm_diffusion import HCLMDiffusionConfig
-    from hclm_lerobot.policies.hclm_diffusion.modeling_hclm_diffusion import HCLMDiffusionPolicy
-
-    h, w = schema.DEFAULT_IMAGE_HW
-    cfg = HCLMDiffusionConfig(device="cpu")
-    cfg.input_features = {
-        schema.OBS_STATE: PolicyFeature(FeatureType.STATE, (schema.STATE_DIM,)),
-        **{key: PolicyFeature(FeatureType.VISUAL, (3, h, w)) for key in schema.IMAGE_KEYS},
-    }
-    cfg.output_features = {schema.ACTION: PolicyFeature(FeatureType.ACTION, (schema.STATE_DIM,))}
-    torch.manual_seed(0)
-    unit = {"min": -torch.ones(schema.STATE_DIM), "max": torch.ones(schema.STATE_DIM)}  # normalised = metric
-    policy = HCLMDiffusionPolicy(cfg, dataset_stats={schema.OBS_STATE: unit, schema.ACTION: unit}).eval()
-    # The model sees normalised tensors (the preprocessor's job): synthetic ones of the right shapes,
-    # with the n_obs_steps history axis the online queues would stack (B=1, n_obs, ...).
-    gen = torch.Generator().manual_seed(0)
-    n_obs = cfg.n_obs_steps
-    obs = {schema.OBS_STATE: torch.rand(1, n_obs, schema.STATE_DIM, generator=gen) * 2 - 1}
-    for key in schema.IMAGE_KEYS:
-        obs[key] = torch.rand(1, n_obs, 3, h, w, generator=gen)
-    policy.reset()  # empty queues: predict_action_chunk uses the batch as given
-    with torch.inference_mode():
-        chunk = policy.predict_action_chunk(dict(obs))  # warm-up
-        policy.predict_action_chunk(dict(obs))
-        ms = _median_ms(lambda: policy.predict_action_chunk(dict(obs)), n_chunks)
     return {
-        "policy_chunk_ms": {"median": round(ms, 2), "n": n_chunks},
-        "policy": {
-            "chunk_shape": list(chunk.shape),
-            "num_inference_steps": cfg.num_inference_steps,
-            "vision_backbone": cfg.vision_backbone,
-            "image_hw": [h, w],
-            "torch_threads": torch.get_num_threads(),
+        "render_ms_per_frame": _stats(pair_ms),
+        "render_ms_single_camera": _stats(single_ms),
+        "render_third_person_ms": _stats(third_ms),
+        "render": {
+            "image_hw": list(images[0].shape[:2]),
+            "pinhole_hw": list(cfg.camera.render_hw),
+            "cameras_per_pass": n_cam,
+            "wrist_quality": dataclasses.asdict(cfg.wrist_quality),
+            "third_person_hw": list(third.shape[:2]),
+            "third_person_quality": dataclasses.asdict(cfg.third_person_quality),
+            "render_mesh_keep_fraction": cfg.render_mesh_keep_fraction,
         },
     }
 
 
-# -------------------------------------------------------------------------------------- dataset
-def bench_dataset(n_frames: int) -> dict:
-    from lerobot.datasets import LeRobotDataset
+def bench_mink() -> dict:
+    """mink's ``solve_ik`` (a bench-only reference) is compared only where mink is installed."""
+    import importlib.util
 
-    from hclm_lerobot.datasets import schema
+    if importlib.util.find_spec("mink") is None:
+        return {"mink": {"skipped": "mink is not installed (not a dependency; install it to compare)"}}
+    return {"mink": {"skipped": "the mink comparison needs the two-robot mink model, which this bench does not build"}}
 
-    features = schema.dual_robot_features()
-    use_videos = any(spec["dtype"] == "video" for spec in features.values())
-    h, w = schema.DEFAULT_IMAGE_HW
-    rng = np.random.default_rng(0)
-    quat = np.tile([1.0, 0.0, 0.0, 0.0], (2, 1))
-    state = schema.state_vector(np.zeros((2, 3)), quat, np.zeros(2))
-    base = np.concatenate([[0.0, 0.0, 0.0], quat[0], [0.0, 1.5, 0.0], quat[1]]).astype(np.float32)
-    t_ref = np.eye(4, dtype=np.float32).ravel()
-    with tempfile.TemporaryDirectory(prefix="hclm_bench_ds_") as tmp:
-        t0 = time.perf_counter()
-        ds = LeRobotDataset.create(
-            "local/hclm_bench", fps=20, features=features, root=Path(tmp) / "ds", robot_type="hclm_dual_sim",
-            use_videos=use_videos,
-        )
-        for k in range(n_frames):
-            frame = {key: rng.integers(0, 256, size=(h, w, 3), dtype=np.uint8) for key in schema.IMAGE_KEYS}
-            moved = state.copy()
-            moved[schema.POS_SLICES[0]] += 0.01 * k
-            frame.update(
-                {
-                    schema.OBS_STATE: moved,
-                    schema.ACTION: moved,
-                    schema.OBS_STATE_WORLD: moved,
-                    schema.ACTION_WORLD: moved,
-                    schema.OBS_BASE_POSE_WORLD: base,
-                    schema.OBS_T_WORLD_REF: t_ref,
-                    "task": "bench",
-                }
-            )
-            ds.add_frame(frame)
-        ds.save_episode()
-        ds.finalize()
-        wall = time.perf_counter() - t0
-    return {
-        "dataset_frames_per_s": round(n_frames / wall, 2),
-        "dataset": {"frames": n_frames, "use_videos": use_videos, "image_hw": [h, w]},
-    }
+
+# -------------------------------------------------------------------------------------- --against
+def _figure(result: dict, name: str):
+    value = result.get(name, result.get(FIGURE_FALLBACK.get(name, ""), None))
+    if isinstance(value, dict):
+        value = value.get("median")
+    return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else None
+
+
+def speedups(this: dict, other: dict) -> dict[str, float]:
+    """Per figure both report: how many times faster ``this`` is (other's time / this time, this rate / other's)."""
+    out = {}
+    for name, higher_is_better in FIGURES:
+        a, b = _figure(this, name), _figure(other, name)
+        if name not in this or a is None or b is None or a <= 0 or b <= 0:
+            continue
+        out[name] = round(a / b if higher_is_better else b / a, 3)
+    return out
+
+
+def _repo_root() -> Path:
+    root = subprocess.run(["git", "rev-parse", "--show-toplevel"], cwd=Path(__file__).resolve().parent,
+                          capture_output=True, text=True)
+    if root.returncode != 0:
+        raise SystemExit(f"hclm-bench --against needs a git checkout of hclm_lerobot: {root.stderr.strip()}")
+    return Path(root.stdout.strip())
+
+
+def bench_revision(rev: str, args: argparse.Namespace) -> dict:
+    """Run REV's own bench (its CLI, the options it knows) from a temporary worktree; its JSON object."""
+    repo = _repo_root()
+    sha = subprocess.run(["git", "rev-parse", "--verify", f"{rev}^{{commit}}"], cwd=repo, capture_output=True, text=True)
+    if sha.returncode != 0:
+        raise SystemExit(f"hclm-bench --against {rev}: not a revision of {repo}: {sha.stderr.strip()}")
+    commit = sha.stdout.strip()
+    with tempfile.TemporaryDirectory(prefix="hclm_bench_rev_") as tmp:
+        tree = Path(tmp) / "tree"
+        subprocess.run(["git", "worktree", "add", "--detach", str(tree), commit], cwd=repo, check=True, capture_output=True)
+        try:
+            env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tree), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)}
+            cmd = [sys.executable, "-m", "hclm_lerobot.scripts.bench"]
+            known = subprocess.run([*cmd, "--help"], cwd=tree, env=env, capture_output=True, text=True).stdout
+            opts = ["--json"] + (["--quick"] if args.quick and "--quick" in known else [])
+            if args.seconds is not None and "--seconds" in known:
+                opts += ["--seconds", str(args.seconds)]
+            if "--sections" in known:
+                opts += ["--sections", args.sections]
+            _log(f"against {rev} ({commit[:10]}): {' '.join(opts)}")
+            proc = subprocess.run([*cmd, *opts], cwd=tree, env=env, stdout=subprocess.PIPE, text=True)
+            if proc.returncode != 0:
+                raise SystemExit(f"hclm-bench --against {rev}: its bench exited with {proc.returncode}")
+            lines = [line for line in proc.stdout.splitlines() if line.strip()]
+            result = json.loads(lines[-1])
+        finally:
+            subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=repo, capture_output=True)
+    result["commit"] = commit
+    return result
 
 
 # ----------------------------------------------------------------------------------------- main
+def run_sections(names: list[str], seconds: float, sizes: dict[str, int]) -> dict:
+    from hclm_lerobot.scripts import _bench_ml as ml
+
+    table: dict[str, Callable[[], dict]] = {
+        "wbc": lambda: {**bench_wbc(seconds), **bench_mink()},
+        "render": lambda: bench_render(sizes["render_frames"], sizes["third_person_frames"]),
+        "policy": lambda: {**ml.bench_policy(sizes["policy_chunks"], "state_only"), **ml.bench_policy(sizes["policy_chunks"], "image")},
+        "train": lambda: _train(ml, sizes["train_steps"]),
+        "dataset": lambda: ml.bench_dataset(sizes["dataset_frames"]),
+        "record": lambda: ml.bench_record(sizes["record_steps"]),
+        "jobs": lambda: (ml.bench_jobs(sizes["jobs_trials"], sizes["jobs_steps"]) if sizes["jobs_trials"] > 0
+                         else {"eval_jobs_speedup": None, "eval_jobs": {"skipped": "--quick"}}),
+    }
+    result: dict = {}
+    for name in names:
+        t0 = time.perf_counter()
+        _log(f"{name} ...")
+        out = table[name]()
+        result.update(out)
+        headline = {k: (v["median"] if isinstance(v, dict) else v) for k, v in out.items()
+                    if not isinstance(v, dict) or "median" in v}
+        _log(f"{name} done in {time.perf_counter() - t0:.1f} s: {headline}")
+    return result
+
+
+def _train(ml, n_steps: int) -> dict:
+    out = {**ml.bench_train_step(n_steps, "state_only"), **ml.bench_train_step(n_steps, "image")}
+    out["policy_train_step_ratio_image"] = round(out["policy_train_step_ms_image"]["median"] / out["policy_train_step_ms"]["median"], 3)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
     seconds = args.seconds if args.seconds is not None else (3.0 if args.quick else 10.0)
     if not seconds > 0:
-        build_parser().error(f"--seconds must be > 0, got {seconds}")
-    sizes = {"render_frames": 10 if args.quick else 50, "policy_chunks": 3 if args.quick else 10,
-             "dataset_frames": 20 if args.quick else 200}
+        parser.error(f"--seconds must be > 0, got {seconds}")
+    names = [s.strip() for s in args.sections.split(",") if s.strip()]
+    unknown = [s for s in names if s not in SECTIONS]
+    if unknown or not names:
+        parser.error(f"--sections {args.sections!r}: unknown {unknown}; choose from {','.join(SECTIONS)}")
 
+    other = bench_revision(args.against, args) if args.against else None
     import mujoco
     import torch
 
-    result: dict = {}
-    sections = [
-        ("wbc", lambda: bench_wbc(seconds)),
-        ("render", lambda: bench_render(sizes["render_frames"])),
-        ("policy", lambda: bench_policy(sizes["policy_chunks"])),
-        ("dataset", lambda: bench_dataset(sizes["dataset_frames"])),
-    ]
     t_all = time.perf_counter()
-    for name, run in sections:
-        t0 = time.perf_counter()
-        _log(f"{name} ...")
-        out = run()
-        result.update(out)
-        headline = {k: v for k, v in out.items() if not isinstance(v, dict) or "median" in v}
-        _log(f"{name} done in {time.perf_counter() - t0:.1f} s: {headline}")
+    result = run_sections(names, seconds, _sizes(args.quick))
     result.update(
         {
             "cores": os.cpu_count(),
@@ -301,9 +360,14 @@ def main(argv: list[str] | None = None) -> int:
             "mujoco": mujoco.__version__,
             "torch": torch.__version__,
             "quick": bool(args.quick),
+            "sections": names,
             "bench_seconds": round(time.perf_counter() - t_all, 1),
         }
     )
+    if other is not None:
+        result["against"] = {"rev": args.against, "commit": other.get("commit"), "speedup": speedups(result, other),
+                             "figures": {name: other[name] for name, _ in FIGURES if name in other}}
+        _log(f"speed-up against {args.against}: {result['against']['speedup']}")
     emit(result, args.json)
     return 0
 

@@ -26,6 +26,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--video-every", type=int, default=1, help="write every k-th 20 Hz step to the video")
     p.add_argument("--no-video", action="store_true")
+    p.add_argument("--antialias", action="store_true",
+                   help="draw the video's third-person view with 4x MSAA (smoother edges; about 3x its render time on a CPU)")
     p.add_argument("--no-rerun", action="store_true")
     add_sim_options(p)
     add_controller_options(p)
@@ -36,10 +38,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from hclm_lerobot.tasks.session import Session, SessionConfig
+    from hclm_lerobot.sim.scene import THIRD_PERSON_ANTIALIASED
     from hclm_lerobot.viz.video import VideoWriter, compose_frame
 
     session = Session(SessionConfig(task=args.task, orientation=args.orientation, seed=args.seed, locomotion=args.locomotion,
                                     wbc=wbc_config(args)))
+    third_quality = THIRD_PERSON_ANTIALIASED if args.antialias else None  # None: SceneConfig.third_person_quality
     out_dir = args.output_dir
     out_dir.mkdir(parents=True, exist_ok=True)
     video_path = out_dir / "demo.mp4"
@@ -65,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
             if logger is not None:
                 logger.log_step(session.time_s, obs, action, f_int[-1])
             if video is not None and step % args.video_every == 0:
-                video.append(compose_frame(session.scene.render_third_person(), list(obs.images)))
+                video.append(compose_frame(session.scene.render_third_person(quality=third_quality), list(obs.images)))
             step += 1
             bar.update(1)
     finally:

@@ -46,6 +46,10 @@ CONTAINER_HANDLE_SOLMIX = 1000.0
 TABLE_HEIGHT_M = 0.36
 TABLE_RADIUS_M = 0.28  # round tables: their footprint is exactly the MPC's circular barrier
 PROP_FRICTION = (1.2, 0.02, 0.001)
+# The floor plane's third size: the spacing of the grid of quads it is drawn with (rendering only;
+# collisions treat a plane as infinite). The lights are directional, so a coarse grid shades the
+# same and costs a software rasteriser far fewer vertices than a 10 cm one.
+FLOOR_RENDER_GRID_M = 1.0
 # Contype/conaffinity of props: touch the floor, furniture, trunks (bit 1) and arms (bit 2).
 PROP_CONTYPE, PROP_CONAFFINITY = 3, 1
 
@@ -108,7 +112,7 @@ def build_arena(name: str, offscreen_hw: tuple[int, int] = (480, 640)) -> mjcf.R
     root.asset.add("material", name="floor_mat", texture="floor_tex", texrepeat=[10, 10], reflectance=0.0)
     root.asset.add("texture", name="sky", type="skybox", builtin="gradient", rgb1=[0.6, 0.7, 0.8], rgb2=[0.2, 0.25, 0.3], width=64, height=64)
     root.worldbody.add("light", name="sun", pos=[0, 0, 6], dir=[0, 0, -1], directional="true", castshadow="false", diffuse=[0.6, 0.6, 0.6])
-    root.worldbody.add("geom", name="floor", type="plane", size=[12, 12, 0.1], material="floor_mat", friction=[1.0, 0.02, 0.001])
+    root.worldbody.add("geom", name="floor", type="plane", size=[12, 12, FLOOR_RENDER_GRID_M], material="floor_mat", friction=[1.0, 0.02, 0.001])
     for decor_name, pos, half, rgba in spec.decor:
         root.worldbody.add("geom", name=decor_name, type="box", pos=pos, size=half, rgba=rgba)
     table_rgba = (0.62, 0.5, 0.36, 1) if name == "kitchen" else (0.55, 0.45, 0.3, 1)

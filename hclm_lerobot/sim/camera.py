@@ -5,7 +5,13 @@ a ray at angle ``θ`` from the optical axis lands at radius ``r = f · θ_d`` wi
 ``θ_d = θ (1 + k1 θ² + k2 θ⁴ + k3 θ⁶ + k4 θ⁸)`` pixels from the principal point. For every
 output pixel the inverse model (``cv2.fisheye.undistortPoints``) gives the ray, which is
 projected into the pinhole render (vertical field of view ``render_fovy_deg``) and sampled
-with ``cv2.remap``. The maps are computed once per configuration.
+with ``cv2.remap`` (bilinear). The maps are computed once per configuration.
+
+:class:`FisheyeRemap` is the fast path the scene uses: it samples several pinhole views that lie
+side by side in one OpenGL framebuffer (rows bottom-up) in one ``cv2.remap`` call, with the
+vertical flip, the view offsets and the black outside of the fisheye circle folded into
+fixed-point maps (``cv2.convertMaps`` to ``CV_16SC2``, 1/32-pixel steps): pixels outside the
+circle point outside the render and read the constant black border.
 """
 
 from __future__ import annotations
@@ -82,12 +88,51 @@ def fisheye_maps(cfg: FisheyeConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return map_x, map_y, valid
 
 
+OUTSIDE_PX = -4.0  # map coordinate of pixels outside the fisheye circle: all four bilinear taps are border
+
+
+class FisheyeRemap:
+    """``n_views`` pinhole renders side by side, ``(render_h, n_views * render_w, 3)``, to ``(n_views, h, w, 3)`` fisheye images.
+
+    ``bottom_up``: the render's first row is the image's bottom row (OpenGL's ``glReadPixels``).
+    """
+
+    def __init__(self, cfg: FisheyeConfig, n_views: int = 1, bottom_up: bool = True) -> None:
+        if not 1 <= n_views <= 8:
+            raise ConfigError(f"{n_views=} must be in [1, 8]")
+        self.cfg, self.n_views, self.bottom_up = cfg, int(n_views), bool(bottom_up)
+        map_x, map_y, valid = fisheye_maps(cfg)
+        rh, rw = cfg.render_hw
+        if bottom_up:
+            map_y = (rh - 1) - map_y
+        xs = [np.where(valid, map_x + k * rw, OUTSIDE_PX) for k in range(self.n_views)]
+        ys = [np.where(valid, map_y, OUTSIDE_PX) for _ in range(self.n_views)]
+        # Views stacked along rows of the output: view k fills rows [k h, (k+1) h).
+        self._map1, self._map2 = cv2.convertMaps(
+            np.concatenate(xs, axis=0).astype(np.float32), np.concatenate(ys, axis=0).astype(np.float32), cv2.CV_16SC2
+        )
+        self.render_shape = (rh, self.n_views * rw, 3)
+
+    def __call__(self, pinhole: np.ndarray) -> np.ndarray:
+        """A new ``(n_views, h, w, 3)`` uint8 array (each view C-contiguous)."""
+        if pinhole.shape != self.render_shape or pinhole.dtype != np.uint8:
+            raise ConfigError(f"pinhole render is {pinhole.shape} {pinhole.dtype}, expected {self.render_shape} uint8 for {self.cfg}")
+        h, w = self.cfg.height, self.cfg.width
+        out = np.empty((self.n_views * h, w, 3), dtype=np.uint8)
+        cv2.remap(pinhole, self._map1, self._map2, interpolation=cv2.INTER_LINEAR, dst=out,
+                  borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0))
+        return out.reshape(self.n_views, h, w, 3)
+
+
+@functools.lru_cache(maxsize=16)
+def fisheye_remap(cfg: FisheyeConfig, n_views: int = 1, bottom_up: bool = True) -> FisheyeRemap:
+    """The cached :class:`FisheyeRemap` of a configuration."""
+    return FisheyeRemap(cfg, n_views, bottom_up)
+
+
 def pinhole_to_fisheye(image: np.ndarray, cfg: FisheyeConfig) -> np.ndarray:
-    """Remap a ``(render_h, render_w, 3)`` pinhole render into the ``(h, w, 3)`` fisheye image."""
+    """Remap one top-down ``(render_h, render_w, 3)`` uint8 pinhole render into the ``(h, w, 3)`` fisheye image."""
     rh, rw = cfg.render_hw
     if image.shape[:2] != (rh, rw):
         raise ConfigError(f"pinhole render is {image.shape[:2]}, expected {(rh, rw)} for {cfg}")
-    map_x, map_y, valid = fisheye_maps(cfg)
-    out = cv2.remap(image, map_x, map_y, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-    out[~valid] = 0
-    return out
+    return fisheye_remap(cfg, 1, False)(np.ascontiguousarray(image, dtype=np.uint8))[0]

@@ -22,7 +22,9 @@ from hclm_lerobot.errors import ConfigError, SimulationError  # noqa: E402
 from hclm_lerobot.sim import arena as arena_lib  # noqa: E402
 from hclm_lerobot.sim import arx5_params as arx  # noqa: E402
 from hclm_lerobot.sim import robot as robot_lib  # noqa: E402
-from hclm_lerobot.sim.camera import FisheyeConfig, pinhole_to_fisheye  # noqa: E402
+from hclm_lerobot.sim import render_meshes  # noqa: E402
+from hclm_lerobot.sim.camera import FisheyeConfig, fisheye_remap  # noqa: E402
+from hclm_lerobot.sim.render import OffscreenView, RenderQuality, fixed_camera  # noqa: E402
 
 ROBOT_NAMES = ("robot1", "robot2")
 IDEAL_TARGET_SUFFIX = "ideal_target"
@@ -32,6 +34,15 @@ LEG_DEFAULT_POSE = (0.0, 0.8, -1.5)
 # Geom groups drawn by the wrist cameras (low poly: no Go2 meshes) and the third-person view.
 WRIST_GEOMGROUP = (1, 1, 0, 1, 0, 0)
 THIRD_PERSON_GEOMGROUP = (1, 1, 1, 0, 0, 0)
+# The wrist views: no MSAA (the fisheye remap filters), 16 x 8 segments per sphere/cylinder/capsule
+# (MuJoCo's 28 x 16 adds vertices that a 192-pixel render cannot resolve). The third-person view
+# keeps MuJoCo's tessellation without MSAA: a software rasteriser spends about 3x the frame on 4x
+# MSAA (THIRD_PERSON_ANTIALIASED, ``hclm-demo --antialias``).
+WRIST_RENDER_QUALITY = RenderQuality(multisamples=0, num_slices=16, num_stacks=8)
+THIRD_PERSON_RENDER_QUALITY = RenderQuality(multisamples=0, num_slices=28, num_stacks=16)
+THIRD_PERSON_ANTIALIASED = RenderQuality(multisamples=4, num_slices=28, num_stacks=16)
+# Fraction of the Go2 visual meshes' triangles the model keeps (sim.render_meshes; 1.0: the originals).
+RENDER_MESH_KEEP_FRACTION = 0.1
 MAX_ABS_QVEL = 200.0
 _INSTABILITY_WARNINGS = (
     mujoco.mjtWarning.mjWARN_BADQPOS,
@@ -51,6 +62,9 @@ class SceneConfig:
     camera: FisheyeConfig = field(default_factory=FisheyeConfig)
     robot: robot_lib.RobotModelConfig = field(default_factory=robot_lib.RobotModelConfig)
     third_person_hw: tuple[int, int] = (360, 640)
+    wrist_quality: RenderQuality = WRIST_RENDER_QUALITY
+    third_person_quality: RenderQuality = THIRD_PERSON_RENDER_QUALITY
+    render_mesh_keep_fraction: float = RENDER_MESH_KEEP_FRACTION  # of the Go2 visual meshes' triangles
     # MuJoCo's native convex collider (its default). In MuJoCo 4.0.1 it lets a cylinder whose body
     # centre of mass is off the geom's centre fall through another cylinder when the two lie
     # crosswise: the bottle (its cap moves the centre of mass 3.9 mm up the axis) toppled onto a
@@ -74,6 +88,8 @@ class SceneConfig:
         h, w = self.third_person_hw
         if not (16 <= h <= 2048 and 16 <= w <= 2048):
             raise ConfigError(f"{self.third_person_hw=} must be within [16, 2048] pixels")
+        if not 0.0 < self.render_mesh_keep_fraction <= 1.0:
+            raise ConfigError(f"{self.render_mesh_keep_fraction=} must be in (0, 1]")
 
     @property
     def substeps_per_tick(self) -> int:
@@ -126,6 +142,7 @@ class DualRobotScene:
         self._arena_root = root
         self.robots_entities = [robot_lib.Go2ArxRobot(name=n, config=cfg.robot) for n in ROBOT_NAMES]
         for entity in self.robots_entities:
+            render_meshes.reduce_meshes(entity.mjcf_model, cfg.render_mesh_keep_fraction)
             frame = root.attach(entity.mjcf_model)
             frame.add("freejoint")
             # A mocap target welded to the trunk, inactive unless the 'ideal' locomotion servo
@@ -144,8 +161,10 @@ class DualRobotScene:
             self.model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_NATIVECCD)
         self.robots = tuple(self._handles(n) for n in ROBOT_NAMES)
         self._substep_callbacks: list[Callable[[], None]] = []
-        self._renderer: mujoco.Renderer | None = None
-        self._third_renderer: mujoco.Renderer | None = None
+        self._wrist_view: OffscreenView | None = None
+        self._third_view: OffscreenView | None = None
+        self._wrist_cams = [fixed_camera(h.camera) for h in self.robots]
+        self._third_cam = mujoco.MjvCamera()
         self._prop_qpos = {p: int(self.model.jnt_qposadr[self.model.joint(f"{p}_free").id]) for p in arena_lib.PROPS}
         self._prop_dof = {p: int(self.model.jnt_dofadr[self.model.joint(f"{p}_free").id]) for p in arena_lib.PROPS}
         self._prop_body = {p: self.model.body(p).id for p in arena_lib.PROPS}
@@ -414,36 +433,49 @@ class DualRobotScene:
         return bool(pos[2] < min_height_m or up_z < np.cos(max_tilt_rad))
 
     # -- rendering -------------------------------------------------------------------------------
+    def _wrist(self) -> OffscreenView:
+        if self._wrist_view is None:
+            rh, rw = self.config.camera.render_hw
+            self._wrist_view = OffscreenView(self.model, rh, rw, WRIST_GEOMGROUP, self.config.wrist_quality, n_views=len(self.robots))
+        return self._wrist_view
+
+    def render_wrists(self) -> tuple[np.ndarray, ...]:
+        """Every robot's wrist fisheye image, (h, w, 3) uint8 each, drawn with low-poly geometry.
+
+        One pass: the scene is built once, the pinhole views are drawn side by side and read back
+        together, and one remap makes all the fisheye images (:class:`~hclm_lerobot.sim.camera.FisheyeRemap`).
+        """
+        pinhole = self._wrist().render(self.data, self._wrist_cams)
+        return tuple(fisheye_remap(self.config.camera, len(self._wrist_cams))(pinhole))
+
     def render_wrist(self, i: int) -> np.ndarray:
-        """The robot's wrist fisheye image (h, w, 3) uint8, drawn with low-poly geometry."""
-        cam = self.config.camera
-        rh, rw = cam.render_hw
-        if self._renderer is None:
-            self._renderer = mujoco.Renderer(self.model, height=rh, width=rw)
-            self._wrist_opt = mujoco.MjvOption()
-            self._wrist_opt.geomgroup[:] = WRIST_GEOMGROUP
-        self._renderer.update_scene(self.data, camera=self.robots[i].camera, scene_option=self._wrist_opt)
-        return pinhole_to_fisheye(self._renderer.render(), cam)
+        """Robot ``i``'s wrist fisheye image (h, w, 3) uint8 alone (:meth:`render_wrists` draws both for less)."""
+        pinhole = self._wrist().render(self.data, [self._wrist_cams[i]])
+        return fisheye_remap(self.config.camera, 1)(pinhole)[0]
 
     def render_third_person(self, lookat: np.ndarray | None = None, distance_m: float = 3.2,
-                            azimuth_deg: float = 135.0, elevation_deg: float = -30.0) -> np.ndarray:
-        """A third-person view with the Go2 meshes, tracking the robots' midpoint by default."""
-        h, w = self.config.third_person_hw
-        if self._third_renderer is None:
-            self._third_renderer = mujoco.Renderer(self.model, height=h, width=w)
-            self._third_opt = mujoco.MjvOption()
-            self._third_opt.geomgroup[:] = THIRD_PERSON_GEOMGROUP
-            self._third_cam = mujoco.MjvCamera()
+                            azimuth_deg: float = 135.0, elevation_deg: float = -30.0,
+                            quality: RenderQuality | None = None) -> np.ndarray:
+        """A third-person view (h, w, 3) uint8 with the Go2 meshes, tracking the robots' midpoint by default.
+
+        ``quality``: the view's render quality (default ``SceneConfig.third_person_quality``).
+        """
+        quality = quality or self.config.third_person_quality
+        if self._third_view is not None and self._third_view.quality != quality:
+            self._third_view.close()
+            self._third_view = None
+        if self._third_view is None:
+            h, w = self.config.third_person_hw
+            self._third_view = OffscreenView(self.model, h, w, THIRD_PERSON_GEOMGROUP, quality)
         cam = self._third_cam
         if lookat is None:
             lookat = np.mean([self.base_pose(i)[0] for i in range(len(self.robots))], axis=0)
         cam.lookat[:] = lookat
         cam.distance, cam.azimuth, cam.elevation = distance_m, azimuth_deg, elevation_deg
-        self._third_renderer.update_scene(self.data, camera=cam, scene_option=self._third_opt)
-        return self._third_renderer.render()
+        return np.flipud(self._third_view.render(self.data, [cam])).copy()
 
     def close(self) -> None:
-        for r in (self._renderer, self._third_renderer):
-            if r is not None:
-                r.close()
-        self._renderer = self._third_renderer = None
+        for view in (self._wrist_view, self._third_view):
+            if view is not None:
+                view.close()
+        self._wrist_view = self._third_view = None

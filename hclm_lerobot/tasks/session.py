@@ -202,7 +202,7 @@ class Session:
         base = [s.base_pose(i) for i in range(2)]
         env = self.scenario.env_state(s, self.layout)
         render = self.config.render_cameras if render is None else render
-        images = (s.render_wrist(0), s.render_wrist(1)) if render else None
+        images = s.render_wrists() if render else None
         return Observation(
             np.stack([e[0] for e in ee]),
             np.stack([e[1] for e in ee]),

@@ -21,13 +21,19 @@ def compose_frame(third_person: np.ndarray, wrists: list[np.ndarray]) -> np.ndar
     return frame[: frame.shape[0] // 2 * 2, : frame.shape[1] // 2 * 2]
 
 
-class VideoWriter:
-    """Context manager writing RGB frames to an mp4 file."""
+# x264 speed preset: "veryfast" encodes a 820x360 frame in about 2/3 of the CPU time of the default
+# "medium" and gives a file of about the same size for this content (flat shading, slow motion).
+X264_PRESET = "veryfast"
 
-    def __init__(self, path: Path, fps: int) -> None:
+
+class VideoWriter:
+    """Context manager writing RGB frames to an mp4 file (H.264, yuv420p, x264 preset ``preset``)."""
+
+    def __init__(self, path: Path, fps: int, preset: str = X264_PRESET) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._writer = imageio.get_writer(str(self.path), fps=fps, codec="libx264", pixelformat="yuv420p", macro_block_size=2)
+        self._writer = imageio.get_writer(str(self.path), fps=fps, codec="libx264", pixelformat="yuv420p", macro_block_size=2,
+                                          ffmpeg_params=["-preset", preset])
         self.frames = 0
 
     def append(self, frame: np.ndarray) -> None:
