@@ -363,3 +363,20 @@ def test_barrier_tube_widens_the_keep_out_circles_on_the_legs() -> None:
     for bad in (-0.01, math.nan, math.inf):
         with pytest.raises(ConfigError, match="base_tracking_margin_m"):
             WBCConfig(base_tracking_margin_m=bad)
+
+
+def test_compiled_gauss_newton_terms_equal_the_interpreted_ones_bit_for_bit() -> None:
+    """Invariant: the C-compiled Gauss–Newton function (IEEE flags) returns the bits of CasADi's
+    virtual machine; where no compiler is found the interpreted function itself is used."""
+    from hclm_lerobot.wbc.casadi_jit import compiled
+    from hclm_lerobot.wbc.mpc import gauss_newton_function
+
+    fn = gauss_newton_function(CFG)
+    fast = compiled(fn)
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        x = np.concatenate([rng.normal(size=(3, N)), rng.uniform(-0.5, 0.5, (3, N)), rng.uniform(Q_LOWER, Q_UPPER, (N, 6)).T])
+        quat = rng.normal(size=(4, N))
+        args = [x, rng.normal(size=(3, N)), quat / np.linalg.norm(quat, axis=0), rng.normal(size=(3, N))]
+        for a, b in zip(fn(*args), fast(*args), strict=True):
+            np.testing.assert_array_equal(np.array(a), np.array(b))

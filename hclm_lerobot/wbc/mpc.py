@@ -39,7 +39,8 @@ condensed form (the blocked inputs are the only unknowns, ``12 n_blocks``). Each
    is ``δ = V − V̄``, started at 0);
 2. CasADi evaluates the Gauss–Newton terms ``AᵀA``, ``Aᵀr`` of every stage residual
    (:func:`gauss_newton_function`, symbolic FK generated from the table in
-   :mod:`~hclm_lerobot.wbc.casadi_model`); condensed, they give the QP cost ``½ δᵀHδ + gᵀδ``
+   :mod:`~hclm_lerobot.wbc.casadi_model`, compiled to C by :mod:`~hclm_lerobot.wbc.casadi_jit`
+   where a compiler is available); condensed, they give the QP cost ``½ δᵀHδ + gᵀδ``
    plus a Levenberg–Marquardt term ``μ‖δ‖²``;
 3. each barrier is linearised at ``X̄``: ``h(p) ≈ h(p̄) + ∇h(p̄)ᵀ(p − p̄)``;
 4. the dense QP (:class:`MPCProblem`, built by :meth:`KinematicMPC.build_problem`) is solved by
@@ -78,6 +79,7 @@ import numpy as np
 from hclm_lerobot.errors import ConfigError, GeometryError
 from hclm_lerobot.sim.arx5_params import N_ARM, Q_NOMINAL
 from hclm_lerobot.wbc.barriers import Barriers, BoxObstacle, CircleObstacle, Obstacle, barrier_values
+from hclm_lerobot.wbc.casadi_jit import compiled
 from hclm_lerobot.wbc.casadi_model import N_V, ee_pose_casadi
 from hclm_lerobot.wbc.qp import VelocityLimits
 
@@ -302,7 +304,7 @@ class KinematicMPC:
         self._gn_hold = np.zeros(_N_HOLD * n)
         self._gn_q = np.zeros(N_X * N_X * n)
         self._gn_b = np.zeros(N_X * n)
-        self._gn_buffer, self._gn_eval = gauss_newton_function(c).buffer()
+        self._gn_buffer, self._gn_eval = compiled(gauss_newton_function(c)).buffer()
         for i, arr in enumerate((self._gn_x, self._gn_p, self._gn_quat, self._gn_hold)):
             self._gn_buffer.set_arg(i, memoryview(arr))
         for i, arr in enumerate((self._gn_q, self._gn_b)):

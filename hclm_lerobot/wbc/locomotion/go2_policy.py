@@ -65,6 +65,14 @@ class PolicyNetwork:
             return self._torch(torch.from_numpy(x)).numpy()[0].astype(np.float64)
 
 
+def _as_slice(index: np.ndarray) -> slice | np.ndarray:
+    """``index`` as a slice where it is a contiguous increasing range (views, not copies), else itself."""
+    index = np.asarray(index)
+    if index.size and np.array_equal(index, np.arange(index[0], index[0] + index.size)):
+        return slice(int(index[0]), int(index[0]) + index.size)
+    return index
+
+
 def projected_gravity(quat_wxyz: np.ndarray) -> np.ndarray:
     """Gravity direction in the body frame, ``R^T (0, 0, -1)``."""
     w, x, y, z = quat_wxyz
@@ -98,8 +106,13 @@ class LeggedPolicyLocomotion:
         h = self.handles
         self._qpos = h.leg_qpos[self._policy_to_mjcf]
         self._dof = h.leg_dof[self._policy_to_mjcf]
-        self._act = h.leg_actuators[self._policy_to_mjcf]
-        self._limit = h.leg_torque_limit[self._policy_to_mjcf]
+        # The 1 kHz PD loop runs in MJCF joint order, on slices where the legs' entries are
+        # contiguous (they are in the generated scene): element by element the same arithmetic.
+        self._pd_qpos, self._pd_dof, self._pd_act = (_as_slice(ix) for ix in (h.leg_qpos, h.leg_dof, h.leg_actuators))
+        self._pd_limit = np.asarray(h.leg_torque_limit, dtype=float)
+        self._pd_neg_limit = -self._pd_limit
+        self._pd_buf = np.empty(12)
+        self._pd_buf2 = np.empty(12)
         alpha_tau = self.config.torque_lowpass_tau_s
         self._alpha = 1.0 if alpha_tau <= 0 else physics_dt / (alpha_tau + physics_dt)
         self.reset()
@@ -110,8 +123,10 @@ class LeggedPolicyLocomotion:
         self._measured = np.zeros(3)
         self._trim = np.zeros(3)
         self._last_action = np.zeros(12)
-        self._targets = DEFAULT_POSE.copy()
-        self._applied = np.zeros(12)
+        self._targets = DEFAULT_POSE.copy()  # joint targets, policy order
+        self._pd_targets = np.empty(12)  # the same, MJCF order
+        self._pd_targets[self._policy_to_mjcf] = self._targets
+        self._applied = np.zeros(12)  # low-passed torques, MJCF order
         self._count = 0
 
     @property
@@ -151,13 +166,22 @@ class LeggedPolicyLocomotion:
         )
         self._last_action = np.clip(self.network(obs), -OBS_CLIP, OBS_CLIP)
         self._targets = DEFAULT_POSE + self._last_action * ACTION_SCALE
+        self._pd_targets[self._policy_to_mjcf] = self._targets
 
     def substep(self) -> None:
         if self._count % self._steps_per_policy == 0:
             self._policy_tick()
         self._count += 1
+        # τ = clip(k_p (q* − q) − k_d q̇, ±τ_max);  τ_applied += α (τ − τ_applied)   (MJCF order)
         d, cfg = self.scene.data, self.config
-        torque = cfg.kp_nm_per_rad * (self._targets - d.qpos[self._qpos]) - cfg.kd_nms_per_rad * d.qvel[self._dof]
-        torque = np.clip(torque, -self._limit, self._limit)
-        self._applied += self._alpha * (torque - self._applied)
-        d.ctrl[self._act] = self._applied
+        torque, tmp = self._pd_buf, self._pd_buf2
+        np.subtract(self._pd_targets, d.qpos[self._pd_qpos], out=torque)
+        torque *= cfg.kp_nm_per_rad
+        np.multiply(d.qvel[self._pd_dof], cfg.kd_nms_per_rad, out=tmp)
+        torque -= tmp
+        np.maximum(torque, self._pd_neg_limit, out=torque)  # np.clip's values, at less cost
+        np.minimum(torque, self._pd_limit, out=torque)
+        np.subtract(torque, self._applied, out=tmp)
+        tmp *= self._alpha
+        self._applied += tmp
+        d.ctrl[self._pd_act] = self._applied
