@@ -46,12 +46,16 @@ EPISODE_LEN = 30
 IMAGE_HW = (32, 32)
 ENV_DIM = 7  # one object: pos (3) + quat (4)
 
-# Small everything: two U-Net stages of 32/64 channels, 8 keypoints, no crop at 32x32.
+# Small everything: two U-Net stages of 32/64 channels, a two-layer CNN with 8 keypoints, the 32x32
+# images neither resized nor cropped.
 TINY = dict(
     device="cpu",
     down_dims=(32, 64),
     diffusion_step_embed_dim=16,
+    vision_cnn_channels=(8, 16),
+    vision_cnn_strides=(2, 2),
     spatial_softmax_num_keypoints=8,
+    resize_shape=None,
     crop_shape=None,
     num_inference_steps=5,
     num_action_samples=1,  # one sample per observation, so a test's noise (B, H, 16) fixes the chunk; K > 1 is tested on its own
@@ -156,6 +160,13 @@ def batch(dataset_root, meta) -> dict:
     return next(iter(torch.utils.data.DataLoader(ds, batch_size=len(ds), shuffle=False)))
 
 
+def _features(meta) -> dict:
+    """The dataset's features as LeRobot's policy features (what make_policy hands the config)."""
+    from lerobot.utils.feature_utils import dataset_to_policy_features
+
+    return dataset_to_policy_features(meta.features)
+
+
 def _policy_and_processors(meta, **overrides):
     cfg = HCLMDiffusionConfig(**{**TINY, **overrides})
     policy = make_policy(cfg, ds_meta=meta)
@@ -250,22 +261,49 @@ def test_invalid_config_raises(kwargs):
         HCLMDiffusionConfig(device="cpu", **kwargs)
 
 
-def test_state_only_policy_without_environment_state_is_rejected():
-    """use_images=False leaves only the robot state: not enough to condition on, said clearly."""
-    cfg = HCLMDiffusionConfig(**TINY, use_images=False)
+@pytest.mark.parametrize("use_env_state", [False, True])
+def test_policy_that_would_see_only_the_ee_poses_is_rejected(use_env_state):
+    """No cameras and no (or no usable) environment state: not enough to condition on, said clearly."""
+    cfg = HCLMDiffusionConfig(**TINY, use_images=False, use_env_state=use_env_state)
     cfg.input_features = {schema.OBS_STATE: PolicyFeature(FeatureType.STATE, (16,))}
     cfg.output_features = {schema.ACTION: PolicyFeature(FeatureType.ACTION, (16,))}
     with pytest.raises(ConfigError, match="environment_state"):
         HCLMDiffusionPolicy(cfg)
 
 
-def test_make_policy_keeps_only_consumed_features(meta):
-    """The dual-frame extras are not inputs; use_images=False drops the cameras too."""
-    cfg = HCLMDiffusionConfig(**TINY, use_images=False)
+def test_default_policy_observes_wrist_images_and_ee_poses_only(meta):
+    """The default config on a dataset that records everything (world copies, base poses,
+    T_world_ref, the environment state): its inputs are the two wrist images and the EE state, the
+    privileged environment state is not among them, nor in the U-Net's conditioning width."""
+    cfg = HCLMDiffusionConfig(device="cpu")
+    assert cfg.use_images and not cfg.use_env_state
+    assert schema.OBS_ENV_STATE in meta.features
+    policy = make_policy(cfg, ds_meta=meta)
+    assert set(cfg.input_features) == {schema.OBS_STATE, *schema.IMAGE_KEYS}
+    assert schema.OBS_ENV_STATE not in cfg.input_features and cfg.env_state_feature is None
+    assert policy.diffusion.n_props == 0 and schema.OBS_ENV_STATE not in policy._queues
+    enc = policy.diffusion.rgb_encoder
+    feature_dim = (enc[0] if cfg.use_separate_rgb_encoder_per_camera else enc).feature_dim
+    cond = (schema.STATE_DIM + feature_dim * len(schema.IMAGE_KEYS)) * cfg.n_obs_steps + cfg.diffusion_step_embed_dim
+    assert policy.diffusion.unet.mid_modules[0].cond_encoder[-1].in_features == cond
+
+
+def test_privileged_state_only_policy_keeps_the_environment_state(meta):
+    """use_images=False, use_env_state=True: the EE state and the environment state; the dual-frame
+    extras and the cameras are not inputs."""
+    cfg = HCLMDiffusionConfig(**TINY, use_images=False, use_env_state=True)
     make_policy(cfg, ds_meta=meta)
     assert set(cfg.input_features) == {schema.OBS_STATE, schema.OBS_ENV_STATE}
     assert set(cfg.output_features) == {schema.ACTION}
     assert cfg.image_features == {}
+
+
+def test_privileged_policy_on_a_dataset_without_environment_state_is_rejected(meta):
+    cfg = HCLMDiffusionConfig(**TINY, use_env_state=True)
+    cfg.input_features = {k: v for k, v in _features(meta).items() if k != schema.OBS_ENV_STATE}
+    cfg.output_features = {schema.ACTION: PolicyFeature(FeatureType.ACTION, (16,))}
+    with pytest.raises(ConfigError, match="use_env_state"):
+        HCLMDiffusionPolicy(cfg)
 
 
 # --- Processor steps -----------------------------------------------------------------------------
@@ -316,7 +354,7 @@ def test_state_only_training_learns_and_actions_are_valid(meta, batch):
 
     The test predicts the clean chunk ("sample"): an epsilon-predicting U-Net, the default, needs
     a few hundred steps before its loss leaves ~1 (checked for finiteness below)."""
-    cfg, policy, pre, post = _policy_and_processors(meta, use_images=False, prediction_type="sample")
+    cfg, policy, pre, post = _policy_and_processors(meta, use_images=False, use_env_state=True, prediction_type="sample")
     losses = _train(policy, pre, batch, steps=30, lr=3e-3)
     assert np.all(np.isfinite(losses))
     assert np.mean(losses[-5:]) < 0.3 * np.mean(losses[:5]), losses
@@ -329,7 +367,7 @@ def test_state_only_training_learns_and_actions_are_valid(meta, batch):
 
 
 def test_default_epsilon_policy_loss_is_finite(meta, batch):
-    _, policy, pre, _ = _policy_and_processors(meta, use_images=False)
+    _, policy, pre, _ = _policy_and_processors(meta, use_images=False, use_env_state=True)
     assert np.all(np.isfinite(_train(policy, pre, batch, steps=3)))
 
 
@@ -348,7 +386,7 @@ def test_image_policy_trains_and_acts(meta, batch):
 def test_world_frame_policy_normalises_with_world_statistics(meta, batch):
     """A "W" policy's preprocessed state and action fill [-1, 1] (MIN_MAX of the world copies; the
     canonical statistics would put them outside), and its training loss is finite."""
-    _, policy, pre, _ = _policy_and_processors(meta, use_images=False, frame="W")
+    _, policy, pre, _ = _policy_and_processors(meta, use_images=False, use_env_state=True, frame="W")
     processed = pre(dict(batch))
     for key in (schema.OBS_STATE, schema.ACTION):
         values = processed[key]
@@ -358,7 +396,7 @@ def test_world_frame_policy_normalises_with_world_statistics(meta, batch):
 
 
 def test_save_and_load_give_identical_actions(meta, batch, tmp_path):
-    cfg, policy, pre, post = _policy_and_processors(meta, use_images=False)
+    cfg, policy, pre, post = _policy_and_processors(meta, use_images=False, use_env_state=True)
     _train(policy, pre, batch, steps=2)
     _save(policy, pre, post, tmp_path)
 
@@ -377,7 +415,7 @@ def test_save_and_load_give_identical_actions(meta, batch, tmp_path):
 def test_relative_target_is_metric_offset_from_current_ee_position(meta, batch, frame):
     """The U-Net's position target is (p_action - p_now) / scale in metres, checked against the raw
     dataset values (world copies for "W"); to_absolute inverts it exactly."""
-    cfg, policy, pre, _ = _policy_and_processors(meta, use_images=False, frame=frame)
+    cfg, policy, pre, _ = _policy_and_processors(meta, use_images=False, use_env_state=True, frame=frame)
     processed = pre(dict(batch))
     model = policy.diffusion
     target = model.to_relative(processed[schema.ACTION], processed[schema.OBS_STATE])
@@ -405,7 +443,7 @@ def test_relative_target_is_metric_offset_from_current_ee_position(meta, batch, 
 @pytest.mark.parametrize("frame", ["BW", "W"])
 def test_object_relative_features_are_metric_prop_minus_ee(meta, batch, frame):
     """(p_prop - p_ee) / scale for both robots and every prop, from the raw dataset values."""
-    cfg, policy, pre, _ = _policy_and_processors(meta, use_images=False, frame=frame)
+    cfg, policy, pre, _ = _policy_and_processors(meta, use_images=False, use_env_state=True, frame=frame)
     model = policy.diffusion
     assert model.n_props >= 1
     processed = pre(dict(batch))
@@ -425,17 +463,17 @@ def test_object_relative_features_are_metric_prop_minus_ee(meta, batch, frame):
 
 def test_relative_policy_without_statistics_refuses_to_act(meta, batch):
     """Built without dataset statistics (and not loaded from a checkpoint): a clear ConfigError."""
-    cfg = HCLMDiffusionConfig(**{**TINY, "use_images": False})
+    cfg = HCLMDiffusionConfig(**{**TINY, "use_images": False, "use_env_state": True})
     make_policy(cfg, ds_meta=meta)  # fills the features
     bare = HCLMDiffusionPolicy(cfg)
-    _, _, pre, _ = _policy_and_processors(meta, use_images=False)
+    _, _, pre, _ = _policy_and_processors(meta, use_images=False, use_env_state=True)
     with pytest.raises(ConfigError, match="position statistics"):
         bare.reset()
         bare.select_action(pre(_current_observation(batch, 0)))
 
 
 def test_absolute_parametrisation_still_available(meta, batch):
-    cfg, policy, pre, post = _policy_and_processors(meta, use_images=False, relative_actions=False)
+    cfg, policy, pre, post = _policy_and_processors(meta, use_images=False, use_env_state=True, relative_actions=False)
     assert np.all(np.isfinite(_train(policy, pre, batch, steps=2)))
     policy.reset()
     _assert_valid_actions(post(policy.select_action(pre(_current_observation(batch, 0)))))
@@ -451,7 +489,7 @@ def test_batched_k_sample_chunk_equals_k_sequential_samples(meta, batch, use_ima
     from a seeded generator (numpy mean as the reference)."""
     k = 5
     cfg, policy, pre, _ = _policy_and_processors(
-        meta, use_images=use_images, num_action_samples=k, prediction_type=prediction_type, crop_shape=(28, 28) if use_images else None
+        meta, use_images=use_images, use_env_state=not use_images, num_action_samples=k, prediction_type=prediction_type, crop_shape=(28, 28) if use_images else None
     )
     _train(policy, pre, batch, steps=2)  # weights off their initialisation
     policy.eval()
@@ -480,7 +518,7 @@ def test_batched_k_sample_chunk_equals_k_sequential_samples(meta, batch, use_ima
 def test_k_sample_chunk_spread_shrinks_and_wrong_noise_is_refused(meta, batch):
     """Mean-of-K chunks scatter less over noise draws than single samples (by ~1/sqrt(K) for
     independent samples); noise for the wrong number of chunks is a ConfigError, not a broadcast."""
-    cfg, policy, pre, _ = _policy_and_processors(meta, use_images=False)
+    cfg, policy, pre, _ = _policy_and_processors(meta, use_images=False, use_env_state=True)
     _train(policy, pre, batch, steps=30)
     processed = pre(dict(batch))
     one = {key: v[:1] if isinstance(v, torch.Tensor) else v for key, v in processed.items()}
@@ -501,7 +539,7 @@ def test_k_sample_chunk_spread_shrinks_and_wrong_noise_is_refused(meta, batch):
 # --- Weight averaging (EMA) --------------------------------------------------------------------------
 def test_ema_update_is_the_stated_recursion(meta):
     """theta_ema <- d_k theta_ema + (1 - d_k) theta with d_k = min(max, 1 - (1 + k)^-power), in float64."""
-    _, policy, _, _ = _policy_and_processors(meta, use_images=False, use_ema=True, ema_power=0.75, ema_max_decay=0.5)
+    _, policy, _, _ = _policy_and_processors(meta, use_images=False, use_env_state=True, use_ema=True, ema_power=0.75, ema_max_decay=0.5)
     theta = next(policy.diffusion.parameters())
     avg = next(policy.diffusion_ema.parameters())
     assert not avg.requires_grad and all(a is not b for a, b in zip(policy.get_optim_params(), policy.diffusion_ema.parameters()))
@@ -517,7 +555,7 @@ def test_ema_update_is_the_stated_recursion(meta):
 
 
 def test_ema_policy_samples_with_the_average_and_keeps_it_through_save_and_load(meta, batch, tmp_path):
-    cfg, policy, pre, post = _policy_and_processors(meta, use_images=False, use_ema=True)
+    cfg, policy, pre, post = _policy_and_processors(meta, use_images=False, use_env_state=True, use_ema=True)
     obs = _current_observation(batch, 5)
     noise = torch.randn(1, cfg.horizon, 16, generator=torch.Generator().manual_seed(1))
     assert policy.sampling_model is policy.diffusion  # never updated: the trained weights
@@ -552,7 +590,7 @@ def test_checkpoint_without_an_average_samples_with_its_trained_weights(meta, ba
     """A checkpoint saved without EMA (use_ema=False, or from before EMA existed) loaded with the
     default use_ema=True: the average was never updated, so the trained weights act."""
     assert HCLMDiffusionConfig(device="cpu").use_ema
-    cfg, policy, pre, post = _policy_and_processors(meta, use_images=False, use_ema=False)
+    cfg, policy, pre, post = _policy_and_processors(meta, use_images=False, use_env_state=True, use_ema=False)
     assert policy.diffusion_ema is None
     policy.update()  # a no-op without an average
     _train(policy, pre, batch, steps=2)
@@ -577,6 +615,7 @@ def test_lerobot_train_cli_writes_a_loadable_checkpoint(dataset_root, tmp_path):
         "--policy.type=hclm_diffusion",
         "--policy.discover_packages_path=hclm_lerobot",
         "--policy.use_images=false",
+        "--policy.use_env_state=true",
         "--policy.device=cpu",
         "--policy.push_to_hub=false",
         "--policy.down_dims=[32,64]",

@@ -1,8 +1,10 @@
 """Configuration of the HCLM joint diffusion policy (both robots, one chunk of absolute EE targets).
 
-``HCLMDiffusionConfig`` is LeRobot's ``DiffusionConfig`` with CPU-sized defaults and four HCLM
-fields: the frame the policy lives in (``frame``), whether it looks at the wrist cameras
-(``use_images``), and the gripper binarisation applied by the postprocessor. It is registered as
+``HCLMDiffusionConfig`` is LeRobot's ``DiffusionConfig`` with CPU-sized defaults and the HCLM
+fields: the frame the policy lives in (``frame``), what it observes (``use_images``: the wrist
+cameras; ``use_env_state``: the simulator's prop poses, the privileged ablation), the residual
+parametrisation, the K-sample consensus, the weight average and the gripper binarisation applied by
+the postprocessor. It is registered as
 policy type ``hclm_diffusion``; LeRobot finds ``HCLMDiffusionPolicy`` in the sibling
 ``modeling_hclm_diffusion`` module and ``make_hclm_diffusion_pre_post_processors`` in
 ``processor_hclm_diffusion`` by naming convention.
@@ -19,24 +21,26 @@ from hclm_lerobot.datasets.schema import ACTION, OBS_ENV_STATE, OBS_STATE, STATE
 from hclm_lerobot.errors import ConfigError
 from hclm_lerobot.geometry.canonical import Frame
 
-# Default wrist camera size is 128x128 (datasets.schema.DEFAULT_IMAGE_HW); a 112x112 random crop
-# (~88 %) is the usual diffusion-policy augmentation (84 of 96 in the original PushT setup).
-DEFAULT_CROP_SHAPE: tuple[int, int] = (112, 112)
-
+# vision_backbone naming the small CNN of vision.HCLMRgbEncoder (any other value: a torchvision ResNet).
+CNN_BACKBONE = "cnn"
 
 @PreTrainedConfig.register_subclass("hclm_diffusion")
 @dataclass
 class HCLMDiffusionConfig(DiffusionConfig):
     """Joint diffusion policy for the two quadruped manipulators.
 
-    Inputs: ``observation.state`` (16: per robot EE pos [m], quat (w, x, y, z), gripper), the two
-    wrist images (unless ``use_images=False``) and, if the dataset has one,
-    ``observation.environment_state``. Output: ``action`` (16, same layout: absolute EE targets and
+    Inputs, by default what the paper's policy observes: ``observation.state`` (16: per robot EE
+    pos [m], quat (w, x, y, z), gripper) and the two wrist fisheye images, both over the
+    ``n_obs_steps`` history, in ``frame``. ``use_env_state=True`` adds ``observation.environment_state``
+    (the simulator's exact prop and goal poses): the *privileged* ablation, which no real robot can
+    run; with ``use_images=False`` it is the privileged state-only policy. Output: ``action`` (16, same layout: absolute EE targets and
     gripper commands; with ``relative_actions`` the network denoises the position part as a
     residual from the current EE position, see ``HCLMDiffusionModel``), all in ``frame`` ("BW":
     canonical, relative to robot 1's base at the episode
     start; "W": world). Any other dataset feature (the other frame's copies, base poses,
-    ``T_world_ref``) is dropped from ``input_features`` by :meth:`validate_features`.
+    ``T_world_ref``, the environment state unless ``use_env_state``) is dropped from
+    ``input_features`` by :meth:`validate_features`, so a dataset recorded without an environment
+    state trains and evaluates the default policy.
 
     The postprocessor returns unit quaternions with ``w >= 0`` and, if ``binarize_gripper``,
     grippers in {0, 1} (``>= gripper_threshold`` -> 1).
@@ -50,13 +54,23 @@ class HCLMDiffusionConfig(DiffusionConfig):
     # rule horizon - n_action_steps - n_obs_steps + 1 (7 with the defaults), set in __post_init__.
     drop_n_last_frames: int | None = None
 
-    # Vision backbone: resnet18 from scratch (nothing is downloaded), GroupNorm instead of BatchNorm.
-    vision_backbone: str = "resnet18"
-    crop_shape: tuple[int, int] | None = DEFAULT_CROP_SHAPE
+    # Wrist-image encoder (vision.HCLMRgbEncoder), sized so that a training step at batch 64 costs
+    # about twice the state-only one on a 2-core CPU (docs/RESULTS.md): the 128x128 recordings are
+    # resized to resize_shape, cropped to crop_ratio of it (a random window per image in training,
+    # the centre in eval) and encoded by a small stride-2 CNN with GroupNorm, then 32 spatial-softmax
+    # keypoints. vision_backbone="resnet18" (or another torchvision ResNet, from scratch: nothing is
+    # downloaded) is the larger encoder for GPU training, e.g. with resize_shape=(128, 128).
+    vision_backbone: str = "cnn"
+    vision_cnn_channels: tuple[int, ...] = (8, 16, 32, 32)
+    vision_cnn_strides: tuple[int, ...] = (2, 2, 2, 1)
+    vision_cnn_groups: int = 8
+    resize_shape: tuple[int, int] | None = (64, 64)
+    crop_ratio: float = 0.875
+    crop_shape: tuple[int, int] | None = None
     pretrained_backbone_weights: str | None = None
     use_group_norm: bool = True
     spatial_softmax_num_keypoints: int = 32
-    use_separate_rgb_encoder_per_camera: bool = True
+    use_separate_rgb_encoder_per_camera: bool = True  # one encoder per wrist: same step time as a shared one
 
     # A small U-Net (two downsampling stages, so horizon must be a multiple of 4).
     down_dims: tuple[int, ...] = (64, 128)
@@ -80,6 +94,9 @@ class HCLMDiffusionConfig(DiffusionConfig):
     object_relative_features: bool = True
     relative_position_scale_m: float = 0.2  # carrying: |dp| <= 0.18 m over a chunk (99.9 %: 0.17)
     use_images: bool = True
+    # The privileged ablation: also condition on observation.environment_state (exact prop and goal
+    # poses from the simulator). Off: the policy sees only the wrist images and the EE poses.
+    use_env_state: bool = False
     binarize_gripper: bool = True
     gripper_threshold: float = 0.5
     # Inference-time consensus over K sampled chunks (HCLMDiffusionModel.generate_actions): the U-Net
@@ -149,10 +166,21 @@ class HCLMDiffusionConfig(DiffusionConfig):
                 f"{self.pretrained_backbone_weights=}; set pretrained_backbone_weights=None "
                 "(no download) or use_group_norm=False."
             )
+        if self.vision_backbone != CNN_BACKBONE and not self.vision_backbone.startswith("resnet"):
+            raise ConfigError(f"{self.vision_backbone=} must be {CNN_BACKBONE!r} or a torchvision ResNet ('resnet18', ...).")
+        if not self.vision_cnn_channels or len(self.vision_cnn_channels) != len(self.vision_cnn_strides):
+            raise ConfigError(f"{self.vision_cnn_channels=} and {self.vision_cnn_strides=} must be non-empty and of one length.")
+        if any(c < 1 for c in self.vision_cnn_channels) or any(s not in (1, 2) for s in self.vision_cnn_strides):
+            raise ConfigError(f"{self.vision_cnn_channels=} must be positive and {self.vision_cnn_strides=} 1 or 2.")
+        if self.vision_cnn_groups < 1:
+            raise ConfigError(f"{self.vision_cnn_groups=} must be >= 1.")
+        backbone, self.vision_backbone = self.vision_backbone, "resnet18"  # DiffusionConfig admits ResNets only
         try:
             super().__post_init__()
         except ValueError as e:  # DiffusionConfig's own checks (prediction type, horizon, crop, ...)
             raise ConfigError(str(e)) from e
+        finally:
+            self.vision_backbone = backbone
 
     @property
     def image_features(self) -> dict[str, PolicyFeature]:
@@ -171,7 +199,9 @@ class HCLMDiffusionConfig(DiffusionConfig):
             self.input_features = {
                 key: ft
                 for key, ft in self.input_features.items()
-                if key in (OBS_STATE, OBS_ENV_STATE) or (ft.type is FeatureType.VISUAL and self.use_images)
+                if key == OBS_STATE
+                or (key == OBS_ENV_STATE and self.use_env_state)
+                or (ft.type is FeatureType.VISUAL and self.use_images)
             }
         if self.output_features:
             self.output_features = {key: ft for key, ft in self.output_features.items() if key == ACTION}
@@ -186,11 +216,16 @@ class HCLMDiffusionConfig(DiffusionConfig):
             raise ConfigError(f"The policy needs '{ACTION}' among its output features.")
         if tuple(action.shape) != (STATE_DIM,):
             raise ConfigError(f"'{ACTION}' must have shape ({STATE_DIM},), got {tuple(action.shape)}.")
+        if self.use_env_state and self.env_state_feature is None:
+            raise ConfigError(
+                f"use_env_state=True (the privileged ablation) needs '{OBS_ENV_STATE}' in the dataset; "
+                "record it, or train the default policy (use_env_state=False)."
+            )
         if not self.image_features and self.env_state_feature is None:
             reason = "use_images=False" if not self.use_images else "the dataset has no camera"
             raise ConfigError(
-                f"With {reason} the policy needs '{OBS_ENV_STATE}' (e.g. object poses) as input; "
-                "record it, or train with images."
+                f"With {reason} and use_env_state=False the policy sees only the EE poses: train with "
+                f"the wrist images, or set use_env_state=True (privileged, needs '{OBS_ENV_STATE}')."
             )
         try:
             super().validate_features()

@@ -24,17 +24,20 @@ import copy
 from typing import Any
 
 import torch
-from torch import Tensor
+from diffusers import DDIMScheduler, DDPMScheduler
+from torch import Tensor, nn
 
 from lerobot.configs import NormalizationMode
 from lerobot.utils.constants import OBS_IMAGES
 from lerobot.policies.diffusion.modeling_diffusion import DiffusionConditionalUnet1d, DiffusionModel, DiffusionPolicy
+from lerobot.policies.pretrained import PreTrainedPolicy
 
 from hclm_lerobot.datasets.schema import ACTION, OBS_ENV_STATE, OBS_STATE, POS_SLICES
 from hclm_lerobot.errors import ConfigError, DatasetError
 
 from .configuration_hclm_diffusion import HCLMDiffusionConfig
 from .sampling import ddim_sample, supports_fast_ddim
+from .vision import HCLMRgbEncoder
 
 __all__ = ["HCLMDiffusionModel", "HCLMDiffusionPolicy", "position_affine"]
 
@@ -105,13 +108,27 @@ class HCLMDiffusionModel(DiffusionModel):
     """
 
     def __init__(self, config: HCLMDiffusionConfig):
-        super().__init__(config)
+        # LeRobot's DiffusionModel.__init__ without its ResNet encoder: the cameras go through
+        # HCLMRgbEncoder (vision.py), and the U-Net's conditioning width counts the HCLM features.
+        nn.Module.__init__(self)
+        self.config = config
         n = len(POSITION_INDICES)
         self.register_buffer("position_index", torch.tensor(POSITION_INDICES), persistent=False)
         for name in ("state_pos_offset", "state_pos_scale", "action_pos_offset", "action_pos_scale"):
             self.register_buffer(name, torch.full((n,), float("nan")))
+        dim = config.robot_state_feature.shape[0]
+        if config.image_features:
+            n_cameras = len(config.image_features)
+            if config.use_separate_rgb_encoder_per_camera:
+                self.rgb_encoder = nn.ModuleList([HCLMRgbEncoder(config) for _ in range(n_cameras)])
+                dim += self.rgb_encoder[0].feature_dim * n_cameras
+            else:
+                self.rgb_encoder = HCLMRgbEncoder(config)
+                dim += self.rgb_encoder.feature_dim * n_cameras
         env = config.env_state_feature
         self.n_props = 0
+        if env is not None:
+            dim += env.shape[0]
         if config.object_relative_features and env is not None:
             if env.shape[0] % PROP_POSE_DIM:
                 raise ConfigError(
@@ -124,11 +141,21 @@ class HCLMDiffusionModel(DiffusionModel):
             for name in ("env_pos_offset", "env_pos_scale"):
                 self.register_buffer(name, torch.full((len(prop_index),), float("nan")))
             # The U-Net's conditioning grows by (prop - EE) / s for every robot and prop, per step.
-            dim = config.robot_state_feature.shape[0] + env.shape[0] + len(POSITION_INDICES) * self.n_props
-            if config.image_features:
-                enc = self.rgb_encoder[0] if config.use_separate_rgb_encoder_per_camera else self.rgb_encoder
-                dim += enc.feature_dim * len(config.image_features)
-            self.unet = DiffusionConditionalUnet1d(config, global_cond_dim=dim * config.n_obs_steps)
+            dim += len(POSITION_INDICES) * self.n_props
+        self.unet = DiffusionConditionalUnet1d(config, global_cond_dim=dim * config.n_obs_steps)
+        if config.compile_model:
+            self.unet = torch.compile(self.unet, mode=config.compile_mode)
+        scheduler = {"DDPM": DDPMScheduler, "DDIM": DDIMScheduler}[config.noise_scheduler_type]
+        self.noise_scheduler = scheduler(
+            num_train_timesteps=config.num_train_timesteps,
+            beta_start=config.beta_start,
+            beta_end=config.beta_end,
+            beta_schedule=config.beta_schedule,
+            clip_sample=config.clip_sample,
+            clip_sample_range=config.clip_sample_range,
+            prediction_type=config.prediction_type,
+        )
+        self.num_inference_steps = config.num_inference_steps or config.num_train_timesteps
 
     def set_position_stats(self, stats: dict[str, dict[str, Any]]) -> None:
         """Store the position statistics of ``observation.state``, ``action`` and (with object-relative
@@ -265,8 +292,12 @@ class HCLMDiffusionPolicy(DiffusionPolicy):
             raise ConfigError(
                 f"{type(self).__name__} needs an HCLMDiffusionConfig, got {type(config).__name__}."
             )
-        super().__init__(config, **kwargs)
+        # DiffusionPolicy.__init__ without the LeRobot DiffusionModel it would build and discard.
+        PreTrainedPolicy.__init__(self, config)
+        config.validate_features()
+        self._queues = None
         self.diffusion = HCLMDiffusionModel(config)
+        self.reset()
         if (config.relative_actions or self.diffusion.n_props) and dataset_stats is not None:
             from .processor_hclm_diffusion import frame_dataset_stats
 

@@ -215,11 +215,14 @@ class HCLMSelectFrameProcessorStep(ProcessorStep):
     ``observation.world.state`` / ``observation.world.environment_state``, when present, replace
     ``observation.state`` / ``observation.environment_state``; a training action (chunk) is
     composed into the world frame with :func:`bw_chunk_to_world`. An observation without world
-    copies (a robot that already reports in W) passes through. Runs before batching and
-    normalisation.
+    copies (a robot that already reports in W) passes through. A canonical environment state
+    without a world copy is an error for a policy that reads it (``use_env_state``) and is
+    dropped otherwise, so a "W" policy never sees a canonical-frame input. Runs before batching
+    and normalisation.
     """
 
     frame: str = "BW"
+    use_env_state: bool = True
 
     def __post_init__(self) -> None:
         self.frame = Frame.parse(self.frame).name  # "BW" | "W"; ConfigError otherwise
@@ -245,6 +248,8 @@ class HCLMSelectFrameProcessorStep(ProcessorStep):
             obs[OBS_STATE] = obs.pop(OBS_STATE_WORLD)
             if OBS_ENV_STATE_WORLD in obs:
                 obs[OBS_ENV_STATE] = obs.pop(OBS_ENV_STATE_WORLD)
+            elif OBS_ENV_STATE in obs and not self.use_env_state:
+                obs.pop(OBS_ENV_STATE)
             elif OBS_ENV_STATE in obs:
                 raise DatasetError(
                     f"'{OBS_ENV_STATE}' has no world-frame copy '{OBS_ENV_STATE_WORLD}'; a 'W' policy "
@@ -254,7 +259,7 @@ class HCLMSelectFrameProcessorStep(ProcessorStep):
         return new
 
     def get_config(self) -> dict[str, Any]:
-        return {"frame": self.frame}
+        return {"frame": self.frame, "use_env_state": self.use_env_state}
 
     def transform_features(
         self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
@@ -353,7 +358,7 @@ def make_hclm_diffusion_pre_post_processors(
     s = make_default_policy_processor_steps(config, frame_dataset_stats(config, dataset_stats))
     input_steps: list[ProcessorStep] = [
         s.rename_observations,
-        HCLMSelectFrameProcessorStep(frame=config.frame),
+        HCLMSelectFrameProcessorStep(frame=config.frame, use_env_state=config.use_env_state),
         s.add_batch_dim,
         s.to_device,
         s.normalize,
