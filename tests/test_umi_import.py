@@ -438,7 +438,7 @@ def _drop(key):
         ({"robots": (0,)}, "'data/robot1_eef_pos' is missing .* needs two grippers"),
         ({"mutate": _short}, "'data/robot0_gripper_width' has 37 rows"),
         ({"n_frames": (20, 20), "mutate": _nan_pose}, "'data/robot1_eef_pos' is NaN/inf in episode 1 at frame 5"),
-        ({"compressor_id": "imagecodecs_nope"}, "'data/camera0_rgb' uses a codec .*pip install imagecodecs"),
+        ({"compressor_id": "imagecodecs_nope"}, "'data/camera0_rgb' uses codec 'imagecodecs_nope'.*pip install imagecodecs"),
         ({"mutate": _drop("camera1_rgb")}, "'data/camera1_rgb' is missing .*--no-images"),
     ],
     ids=["missing_key", "single_gripper", "mismatched_lengths", "nan_pose", "unknown_codec", "missing_camera"],

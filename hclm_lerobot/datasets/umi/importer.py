@@ -291,7 +291,7 @@ def _robot_trajectory(buf, plan, episode, r, R_level, gripper, *, action: bool) 
 
 
 def _to_canonical(traj: _Trajectory, cf: CanonicalFrame, sign_reference: np.ndarray) -> np.ndarray:
-    """(n, 16) in ref; per robot the quaternions sign-continuous, the first aligned with ``sign_reference[r]``."""
+    """(n, 2, 8) in ref (pos, quat, gripper per robot); quaternions sign-continuous, the first aligned with ``sign_reference[r]``."""
     out = np.empty((len(traj.pos), NUM_ROBOTS, 8))
     for r in range(NUM_ROBOTS):
         p, q = cf.to_canonical(traj.pos[:, r], traj.quat[:, r])

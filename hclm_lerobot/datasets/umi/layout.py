@@ -31,6 +31,7 @@ key and the fix.
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
@@ -40,6 +41,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
+import numcodecs.registry
 import numpy as np
 import zarr
 import zarr.errors
@@ -148,6 +150,7 @@ class ReplayBuffer:
         if not self.path.exists():
             raise DatasetError(f"{self.path} does not exist; pass a UMI replay buffer (dataset.zarr.zip or a .zarr directory).")
         self._store = None
+        self._check_codecs()
         try:
             if self.path.is_file():
                 self._store = zarr.storage.ZipStore(self.path, mode="r")
@@ -162,6 +165,35 @@ class ReplayBuffer:
         except BaseException:
             self.close()
             raise
+
+    def _check_codecs(self) -> None:
+        """Every array's compressor and filters must be registered with numcodecs (zarr v2 metadata).
+
+        Read from the ``.zarray`` files before zarr opens anything: zarr itself fails on the first
+        unknown codec while listing a group, without naming the array.
+        """
+        suffix = "/.zarray"
+        try:
+            if self.path.is_file():
+                with zipfile.ZipFile(self.path) as z:
+                    metas = {n[: -len(suffix)]: z.read(n) for n in z.namelist() if n.endswith(suffix)}
+            else:
+                metas = {str(p.parent.relative_to(self.path)): p.read_bytes() for p in self.path.glob("*/*" + suffix)}
+        except (zipfile.BadZipFile, OSError):
+            return  # not a zip / unreadable: the zarr open below reports it
+        for key, raw in sorted(metas.items()):
+            try:
+                meta = json.loads(raw)
+            except ValueError:
+                continue
+            codecs = [meta.get("compressor")] + list(meta.get("filters") or [])
+            for codec in codecs:
+                known = (*numcodecs.registry.codec_registry, *numcodecs.registry.entries)  # registered or an entry point
+                if isinstance(codec, dict) and codec.get("id") not in known:
+                    raise DatasetError(
+                        f"{self.path}: '{key}' uses codec '{codec.get('id')}', which this installation cannot decode; "
+                        "pip install imagecodecs (UMI's frames are JPEG-XL, 'imagecodecs_jpegxl') or the package providing it."
+                    )
 
     # -- lifecycle --------------------------------------------------------------------------------
     def close(self) -> None:
