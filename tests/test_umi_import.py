@@ -313,6 +313,22 @@ def test_robot_map_swaps_the_robots(exported, original, work):
     np.testing.assert_allclose(got[schema.OBS_T_WORLD_REF][0].reshape(4, 4)[:3, 3], original[schema.OBS_BASE_POSE_WORLD][0, 7:10], atol=TOL)
 
 
+def test_export_reads_video_datasets(tmp_path):
+    """An MP4 dataset (an import with videos) exports the frames LeRobot decodes from its videos."""
+    _umi_buffer(tmp_path / "b.zarr.zip", n_frames=(30, 24), image_hw=(32, 32))
+    import_umi(_cfg([tmp_path / "b.zarr.zip"], tmp_path / "video", use_videos=True))
+    export_umi(UmiExportConfig(root=tmp_path / "video", repo_id="local/umi", output=tmp_path / "again.zarr.zip", codec="raw"))
+    ds = LeRobotDataset("local/umi", root=tmp_path / "video", video_backend="pyav")
+    assert ds.meta.video_keys == list(schema.IMAGE_KEYS)
+    store = zarr.storage.ZipStore(tmp_path / "again.zarr.zip", mode="r")
+    frames = zarr.open_group(store, mode="r")["data/camera1_rgb"][:]
+    store.close()
+    assert frames.shape == (len(ds), CAM, CAM, 3)
+    for k in (0, 9, 10, len(ds) - 1):  # both episodes, first and last frames
+        decoded = np.round(ds[k][schema.IMAGE_KEYS[1]].numpy().transpose(1, 2, 0) * 255.0)
+        assert np.abs(frames[k].astype(np.float64) - decoded).max() <= 1.0
+
+
 # --- conversions against independent computations ---------------------------------------------------
 def test_resampling_interpolates_linear_positions_and_slerps_rotations(tmp_path):
     """50 Hz -> 20 Hz (ratio 2.5): constant-velocity motion and constant-rate rotation are reproduced exactly."""

@@ -113,7 +113,7 @@ def _import(args, parser) -> dict:
         inputs=tuple(args.input), root=args.root, repo_id=args.repo_id, robot_map=parse_robot_map(args.robot_map),
         fps_in_hz=args.fps_in, gravity_map=args.gravity, camera_size=args.camera_size, use_images=not args.no_images,
         use_videos=args.video, gripper=_gripper(args), task=args.task,
-        lowpass_cutoff_hz=None if args.no_lowpass else (args.lowpass_cutoff_hz or DEMO_LOWPASS_CUTOFF_HZ),
+        lowpass_cutoff_hz=None if args.no_lowpass else (DEMO_LOWPASS_CUTOFF_HZ if args.lowpass_cutoff_hz is None else args.lowpass_cutoff_hz),
     )  # fmt: skip
     return import_umi(cfg, progress=True).as_dict()
 
