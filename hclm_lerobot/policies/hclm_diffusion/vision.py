@@ -2,7 +2,8 @@
 
 Per image ``x`` of shape ``(3, H, W)`` (normalised by the preprocessor), :class:`HCLMRgbEncoder` computes
 
-    x_r = resize(x, resize_shape)                (bilinear, antialiased; skipped at that size already)
+    x_r = resize(x, resize_shape)                (datasets.in_memory.resize_images: bilinear, antialiased;
+                                                 skipped for frames held at that size already)
     x_c = crop(x_r, crop_shape)                  (training: a random window per image; eval: the centre)
     F   = backbone(x_c)                          (C, h, w) feature map
     k_j = sum_p softmax_p(a_j(F))_p * u_p         (spatial softmax: the expected image position u_p of
@@ -20,29 +21,17 @@ scene shifts by up to ``resize - crop`` pixels, independently per image and obse
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 import torchvision
 from torch import Tensor, nn
 
 from lerobot.policies.diffusion.modeling_diffusion import SpatialSoftmax
 
+from hclm_lerobot.datasets.in_memory import resize_images
 from hclm_lerobot.errors import ConfigError
 
 from .configuration_hclm_diffusion import CNN_BACKBONE
 
 __all__ = ["HCLMRgbEncoder", "crop_images", "resize_images"]
-
-
-def resize_images(images: Tensor, hw: tuple[int, int] | None) -> Tensor:
-    """``(..., C, H, W)`` float images resized to ``hw`` (bilinear, antialiased, ``align_corners=False``);
-    returned as they are when ``hw`` is None or already their size. A linear filter: it commutes with
-    the per-channel affine normalisation."""
-    if hw is None or tuple(images.shape[-2:]) == tuple(hw):
-        return images
-    lead = images.shape[:-3]
-    flat = images.reshape(-1, *images.shape[-3:])
-    out = F.interpolate(flat, size=tuple(hw), mode="bilinear", antialias=True, align_corners=False)
-    return out.reshape(*lead, *out.shape[-3:])
 
 
 def crop_images(images: Tensor, hw: tuple[int, int], random: bool, generator: torch.Generator | None = None) -> Tensor:
