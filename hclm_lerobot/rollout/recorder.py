@@ -14,13 +14,21 @@ episode is buffered, then written in one go:
 3. every frame is added (``add_frame``) and the episode saved (``save_episode``).
 
 Episode ``k`` uses seed ``seed + k``. By default only successful episodes are written; episodes cut
-by ``max_steps`` are written too (marked truncated). An interruption (Ctrl+C or an error) drops the
-episode in progress only: every finished episode is already saved (a Ctrl+C that comes while an
-episode is being written is held back until it is saved), and ``finalize()`` always runs.
+by ``max_steps`` are written too (marked truncated).
+
+Crash safety (:mod:`~hclm_lerobot.rollout.journal`). Every written episode is durable the moment it
+ends: the dataset is finalised after each episode, ``fsync`` ed and committed to the journal
+``meta/hclm_record.json``, and reopened with ``LeRobotDataset.resume`` for the next one. An
+interruption — Ctrl+C, SIGTERM (handled like Ctrl+C), SIGKILL, an error or a power cut — loses the
+episode in progress only; a Ctrl+C or SIGTERM that comes while an episode is being written is held
+back until it is committed. ``RecorderConfig(resume=True)`` (``hclm-record --resume``) repairs a
+root left by a killed run (:func:`~hclm_lerobot.rollout.journal.repair`) and continues with the next
+seed. One writer per root: a second one gets a ``LockError`` (:mod:`~hclm_lerobot.rollout.locks`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import signal
 import sys
@@ -30,6 +38,7 @@ from collections import Counter
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -54,6 +63,10 @@ from hclm_lerobot.datasets.schema import (
 from hclm_lerobot.errors import ConfigError, DatasetError, SimulationError
 from hclm_lerobot.geometry import CanonicalFrame, LowPassConfig, lowpass_pose_trajectory, quat_sign_continuous
 from hclm_lerobot.robots import HCLMDualSim, HCLMDualSimConfig
+from hclm_lerobot.rollout.journal import commit, load_journal, repair
+from hclm_lerobot.rollout.locks import exclusive_writer
+from hclm_lerobot.rollout.parallel import ordered_map, worker_count
+from hclm_lerobot.tasks.registry import make_scenario
 from hclm_lerobot.tasks.session import policy_rate_hz
 from hclm_lerobot.teleoperators import HCLMExpert, HCLMExpertConfig
 
@@ -103,6 +116,7 @@ class RecorderConfig:
     lowpass_cutoff_hz: float = LOWPASS_CUTOFF_HZ
     demo_noise_m: float = 0.0  # DART execution noise [m] (tasks.session); the actions stay the expert's
     qp_fallback: str | None = None  # WBCConfig.qp_fallback; None: the controller's default
+    resume: bool = False  # continue the recording at ``root`` (repaired first) instead of creating one
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
@@ -115,10 +129,30 @@ class RecorderConfig:
             raise ConfigError(f"{self.camera_size=} must be >= 8 px.")
         if "/" not in self.repo_id:
             raise ConfigError(f"{self.repo_id=} must look like 'owner/name' (e.g. 'local/handover').")
+        if self.seed < 0:
+            raise ConfigError(f"--seed {self.seed} must be >= 0 (episode k uses seed SEED + k).")
         root = Path(self.root)
-        if root.exists() and any(root.iterdir()):
-            raise DatasetError(f"{root} exists and is not empty; pick a new --root or delete it first.")
+        if root.exists() and not root.is_dir():
+            raise DatasetError(f"--root {root} is a file, not a folder; pick a new folder for the dataset.")
+        if self.resume:
+            load_journal(root)  # DatasetError unless an hclm-record root
+        elif root.exists() and any(root.iterdir()):
+            raise DatasetError(f"--root {root} exists and is not empty; pick a new --root, delete it, "
+                               "or continue it with --resume.")
         self.robot_config()  # validates task, orientation, locomotion
+
+    def as_journal(self) -> dict[str, Any]:
+        """The recording's settings as stored in the journal (JSON-able; ``root`` and ``resume`` left out)."""
+        out = dataclasses.asdict(self)
+        for key in ("root", "resume"):
+            out.pop(key)
+        return out
+
+    @classmethod
+    def from_journal(cls, root: Path, **overrides: Any) -> "RecorderConfig":
+        """The config of the recording at ``root`` (its journal), with ``overrides``, resuming it."""
+        stored = load_journal(root)["config"]
+        return cls(**{**stored, **overrides, "root": Path(root), "resume": True})
 
     def robot_config(self):
         return HCLMDualSimConfig(
@@ -162,6 +196,9 @@ class RecordSummary:
     pushed: bool = False
     lowpass_cutoff_hz: float = LOWPASS_CUTOFF_HZ
     demo_noise_m: float = 0.0
+    resumed_episodes: int = 0  # episodes attempted by the run(s) this one continues
+    repaired: tuple[str, ...] = ()  # files the resume deleted or restored
+    jobs: int = 1  # worker processes (or Ray actors) that ran the episodes
 
     def as_dict(self) -> dict[str, Any]:
         failures = Counter(e.reason for e in self.episodes if e.reason not in (None, TRUNCATED))
@@ -180,6 +217,9 @@ class RecordSummary:
             "frames_per_s": round(self.frames / self.wall_s, 3) if self.wall_s > 0 else 0.0,
             "lowpass_cutoff_hz": self.lowpass_cutoff_hz,
             "interrupted": self.interrupted,
+            "resumed_episodes": self.resumed_episodes,
+            "repaired_files": list(self.repaired),
+            "jobs": self.jobs,
             "pushed_to_hub": self.pushed,
             "seeds": [e.seed for e in self.episodes],
         }
@@ -279,24 +319,45 @@ def dataset_features(cfg: RecorderConfig, env_props: tuple[str, ...]) -> dict[st
     return features
 
 
+_INTERRUPT_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def _raise_interrupt(signum: int, _frame) -> None:
+    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
+@contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM raises KeyboardInterrupt (handled like Ctrl+C) inside the block; main thread only."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 @contextmanager
 def _deferred_interrupt() -> Iterator[None]:
-    """Hold back Ctrl+C (SIGINT) while an episode is written; re-raise it right after.
+    """Hold back Ctrl+C (SIGINT) and SIGTERM while an episode is written; re-raise right after.
 
-    A KeyboardInterrupt inside ``save_episode`` could leave a half-written episode behind;
-    deferred, it lands between episodes. Outside the main thread this is a no-op.
+    A KeyboardInterrupt inside ``save_episode`` or the commit would leave a half-written episode
+    behind; deferred, it lands between episodes. Outside the main thread this is a no-op.
     """
     if threading.current_thread() is not threading.main_thread():
         yield
         return
     received: list[int] = []
-    previous = signal.signal(signal.SIGINT, lambda signum, _frame: received.append(signum))
+    previous = {s: signal.signal(s, lambda signum, _frame: received.append(signum)) for s in _INTERRUPT_SIGNALS}
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
     if received:
-        raise KeyboardInterrupt
+        raise KeyboardInterrupt(signal.Signals(received[0]).name)
 
 
 def _record_episode(robot, teleop, max_steps: int | None, on_step: Callable[[int], None]) -> tuple[EpisodeBuffer, EpisodeResult]:
@@ -347,71 +408,122 @@ class Recorder:
             demo_noise_m=cfg.demo_noise_m,
         )
 
-    def run(self, progress: bool = True) -> RecordSummary:
-        """Record ``cfg.episodes`` episodes (seeds ``seed .. seed + episodes - 1``) into a new dataset.
+    def run(self, progress: bool = True, jobs: int | None = 1, ray_address: str | None = None) -> RecordSummary:
+        """Record ``cfg.episodes`` episodes (seeds ``seed .. seed + episodes - 1``) into the dataset.
 
         With ``cfg.until_kept = N`` it stops as soon as N episodes are kept, so a dataset of exactly
         N successful demonstrations takes the first N successful seeds (``episodes`` caps the attempts).
+        With ``cfg.resume`` the root is repaired to its last commit and the recording continues with
+        the seed after the last attempted one (the attempts so far count towards both totals).
 
-        ``finalize()`` runs whatever happens; ``push_to_hub()`` only after a complete recording with
-        at least one frame. A KeyboardInterrupt is re-raised after finalising.
+        The episodes run in ``jobs`` worker processes (or Ray actors with ``ray_address``; see
+        :func:`~hclm_lerobot.rollout.parallel.ordered_map`), each with its own robot and
+        teleoperator; this process writes the dataset, in seed order, so it is the same dataset
+        whatever ``jobs`` is. Every written episode is finalised and committed
+        (:func:`~hclm_lerobot.rollout.journal.commit`) before the next one is written.
+
+        ``push_to_hub()`` only after a complete recording with at least one frame. A
+        KeyboardInterrupt (Ctrl+C or SIGTERM) is re-raised after the last finished episode is committed.
         """
         cfg, summary = self.cfg, self.summary
         fps = summary.fps = policy_rate_hz()
         lowpass = cfg.lowpass(fps)
-        robot_cfg = cfg.robot_config()
-        robot = HCLMDualSim(robot_cfg)
-        teleop = HCLMExpert(HCLMExpertConfig(robot_id=robot_cfg.id))
-        dataset = None
+        scenario = make_scenario(cfg.task)
         start = time.perf_counter()
-        bar = tqdm(total=cfg.episodes, desc="hclm-record", unit="episode", file=sys.stderr, disable=not progress)
-        try:
-            robot.connect()
-            teleop.connect()
-            scenario = robot.session.scenario
-            dataset = LeRobotDataset.create(
-                cfg.repo_id,
-                fps,
-                features=dataset_features(cfg, scenario.env_state_entries),
-                root=cfg.root,
-                robot_type=robot.name,
-                use_videos=cfg.use_videos,
-                image_writer_threads=4 if cfg.use_images else 0,
-            )
-            for k in range(cfg.episodes):
-                if k > 0:
-                    robot.reset_episode()  # seed cfg.seed + k
-                seed = cfg.seed + k
-
-                def on_step(n: int, seed: int = seed) -> None:
-                    if n % 20 == 0:
-                        bar.set_postfix(seed=seed, step=n)
-
-                buf, result = _record_episode(robot, teleop, cfg.max_steps, on_step)
-                keep = len(buf) > 0 and (result.success or result.reason == TRUNCATED or cfg.keep_failures)
-                with _deferred_interrupt():
-                    if keep:
-                        for frame in buf.frames(scenario.name, lowpass):
-                            dataset.add_frame(frame)
-                        dataset.save_episode()
-                        summary.frames += len(buf)
-                    summary.episodes.append(result._replace(kept=keep))
-                    bar.update(1)
-                if cfg.until_kept is not None and sum(e.kept for e in summary.episodes) >= cfg.until_kept:
-                    break
-        except KeyboardInterrupt:
-            summary.interrupted = True
-            raise
-        finally:
-            bar.close()
-            if dataset is not None:
-                dataset.finalize()
-            if teleop.is_connected:
-                teleop.disconnect()
-            if robot.is_connected:
-                robot.disconnect()
-            summary.wall_s = time.perf_counter() - start
+        with exclusive_writer(cfg.root, "dataset"), _sigterm_as_interrupt():
+            if cfg.resume:
+                report = repair(cfg.root)
+                summary.repaired = report.deleted + report.restored
+                journal = load_journal(cfg.root)
+                summary.episodes = [EpisodeResult(**e) for e in journal["episodes"]]
+                summary.resumed_episodes = len(summary.episodes)
+                summary.frames = int(journal["info"]["total_frames"])
+            seeds = [cfg.seed + k for k in range(len(summary.episodes), cfg.episodes)]
+            summary.jobs = worker_count(jobs, max(1, len(seeds)))
+            bar = tqdm(total=cfg.episodes, initial=len(summary.episodes), desc="hclm-record", unit="episode",
+                       file=sys.stderr, disable=not progress)
+            episodes = ordered_map(record_episode, seeds, summary.jobs, ray_address=ray_address,
+                                   setup=partial(RecordWorker, cfg.robot_config(), cfg.max_steps))
+            dataset = None
+            try:
+                if cfg.resume:
+                    dataset = LeRobotDataset.resume(cfg.repo_id, root=cfg.root,
+                                                    image_writer_threads=4 if cfg.use_images else 0)
+                else:
+                    if Path(cfg.root).exists() and any(Path(cfg.root).iterdir()):  # again, under the lock
+                        raise DatasetError(f"--root {cfg.root} was written by another run meanwhile; pick a new "
+                                           "--root or continue it with --resume.")
+                    dataset = LeRobotDataset.create(
+                        cfg.repo_id,
+                        fps,
+                        features=dataset_features(cfg, scenario.env_state_entries),
+                        root=cfg.root,
+                        robot_type=HCLMDualSim.name,
+                        use_videos=cfg.use_videos,
+                        image_writer_threads=4 if cfg.use_images else 0,
+                    )
+                    commit(cfg.root, cfg.as_journal(), [])  # resumable from the start
+                if not self._done():
+                    for buf, result in episodes:
+                        keep = len(buf) > 0 and (result.success or result.reason == TRUNCATED or cfg.keep_failures)
+                        with _deferred_interrupt():
+                            if keep:
+                                for frame in buf.frames(scenario.name, lowpass):
+                                    dataset.add_frame(frame)
+                                dataset.save_episode()
+                                dataset.finalize()
+                                summary.frames += len(buf)
+                            summary.episodes.append(result._replace(kept=keep))
+                            commit(cfg.root, cfg.as_journal(), [e._asdict() for e in summary.episodes])
+                            if keep:
+                                dataset = LeRobotDataset.resume(cfg.repo_id, root=cfg.root,
+                                                                image_writer_threads=4 if cfg.use_images else 0)
+                            bar.update(1)
+                            bar.set_postfix(seed=result.seed, kept=sum(e.kept for e in summary.episodes))
+                        if self._done():
+                            break
+            except KeyboardInterrupt:
+                summary.interrupted = True
+                raise
+            finally:
+                episodes.close()  # stops the workers (the episodes not yet started are cancelled)
+                bar.close()
+                if dataset is not None:
+                    dataset.finalize()
+                summary.wall_s = time.perf_counter() - start
         if cfg.push_to_hub and summary.frames > 0:
             dataset.push_to_hub()
             summary.pushed = True
         return summary
+
+    def _done(self) -> bool:
+        """``until_kept`` episodes kept (the attempts are capped by the seeds handed out)."""
+        kept = sum(e.kept for e in self.summary.episodes)
+        return self.cfg.until_kept is not None and kept >= self.cfg.until_kept
+
+
+class RecordWorker:
+    """One process's robot (``hclm_dual_sim``) and expert teleoperator (``hclm_expert``), connected."""
+
+    def __init__(self, robot_config: HCLMDualSimConfig, max_steps: int | None) -> None:
+        self.max_steps = max_steps
+        self.robot = HCLMDualSim(robot_config)
+        self.teleop = HCLMExpert(HCLMExpertConfig(robot_id=robot_config.id))
+        self.robot.connect()
+        self.teleop.connect()
+
+    def episode(self, seed: int) -> tuple[EpisodeBuffer, EpisodeResult]:
+        """The expert's episode with ``seed``, buffered (not filtered yet)."""
+        self.robot.reset_episode(seed)
+        return _record_episode(self.robot, self.teleop, self.max_steps, lambda n: None)
+
+    def close(self) -> None:
+        if self.teleop.is_connected:
+            self.teleop.disconnect()
+        if self.robot.is_connected:
+            self.robot.disconnect()
+
+
+def record_episode(worker: RecordWorker, seed: int) -> tuple[EpisodeBuffer, EpisodeResult]:
+    """``task`` of :func:`~hclm_lerobot.rollout.parallel.ordered_map` for recording."""
+    return worker.episode(seed)

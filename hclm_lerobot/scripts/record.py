@@ -6,7 +6,9 @@ SEED + k. Before writing, both robots' EE pose trajectories (states and actions)
 filtered (zero-phase Butterworth, 4 Hz); the frames hold the canonical (BW) state/action/environment
 state on the standard keys, their world-frame copies, both base poses, T_world_ref and the wrist
 images. Only successful episodes are kept unless --keep-failures; --max-steps truncates episodes
-(and keeps them). Ctrl+C keeps every finished episode (the dataset is always finalised).
+(and keeps them). Every written episode is durable the moment it ends: Ctrl+C, SIGTERM, SIGKILL or a
+power cut lose the episode in progress only; --resume repairs a root left by a killed run and
+continues with the next seed. Two runs on one --root are refused.
 
 Example:
     hclm-record --task handover_kitchen --episodes 20 --root data/handover --repo-id local/handover
@@ -19,17 +21,20 @@ import sys
 from pathlib import Path
 
 from hclm_lerobot.errors import HclmError
-from hclm_lerobot.scripts._cli import add_controller_options, add_json_option, add_sim_options, emit
+from hclm_lerobot.scripts._cli import add_controller_options, add_json_option, add_parallel_options, add_sim_options, emit
 
 INTERRUPTED_EXIT_CODE = 130  # the shell's convention for SIGINT
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hclm-record", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--task", required=True, help="task name (handover_kitchen, handover_warehouse, carrying, packing)")
-    p.add_argument("--episodes", type=int, required=True, help="episodes to attempt (seeds SEED .. SEED+N-1)")
+    p.add_argument("--task", default=None, help="task name (handover_kitchen, handover_warehouse, carrying, packing)")
+    p.add_argument("--episodes", type=int, default=None, help="episodes to attempt (seeds SEED .. SEED+N-1)")
     p.add_argument("--root", type=Path, required=True, help="dataset directory to create (must be new or empty)")
-    p.add_argument("--repo-id", required=True, help="dataset repo id, e.g. local/handover or user/handover")
+    p.add_argument("--repo-id", default=None, help="dataset repo id, e.g. local/handover or user/handover")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the recording at --root (repaired first if a run was killed) with its stored "
+                        "settings; --episodes / --until-kept may raise the totals")
     p.add_argument("--orientation", default="nominal", help="nominal or arbitrary (random global yaw + shift)")
     p.add_argument("--seed", type=int, default=0, help="seed of the first episode")
     p.add_argument("--video", action=argparse.BooleanOptionalAction, default=True, help="store wrist cameras as MP4 (else PNG)")
@@ -44,6 +49,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--push-to-hub", action="store_true", help="upload the dataset with LeRobotDataset.push_to_hub()")
     add_sim_options(p)
     add_controller_options(p)
+    add_parallel_options(p)
     add_json_option(p)
     return p
 
@@ -53,6 +59,15 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     from hclm_lerobot.rollout.recorder import Recorder, RecorderConfig
 
+    if args.resume:
+        try:
+            cfg = _resumed_config(parser, args, RecorderConfig)
+        except HclmError as exc:
+            parser.error(str(exc))
+        return _run(Recorder(cfg), args)
+    missing = [f"--{k.replace('_', '-')}" for k in ("task", "episodes", "repo_id") if getattr(args, k) is None]
+    if missing:
+        parser.error(f"the following arguments are required (unless --resume): {', '.join(missing)}")
     try:
         cfg = RecorderConfig(
             task=args.task,
@@ -74,13 +89,41 @@ def main(argv: list[str] | None = None) -> int:
         )
     except HclmError as exc:
         parser.error(str(exc))
-    recorder = Recorder(cfg)
+    return _run(Recorder(cfg), args)
+
+
+# Options a resumed recording takes from its journal; given explicitly they must agree with it.
+_STORED = {"task": "task", "repo_id": "repo_id", "orientation": "orientation", "seed": "seed", "video": "use_videos",
+           "camera_size": "camera_size", "locomotion": "locomotion", "keep_failures": "keep_failures",
+           "max_steps": "max_steps", "demo_noise_m": "demo_noise_m", "qp_fallback": "qp_fallback"}
+
+
+def _resumed_config(parser, args, config_cls):
+    """The stored config of --root with --episodes / --until-kept / --push-to-hub from the command line."""
+    from hclm_lerobot.rollout.journal import load_journal
+
+    stored = load_journal(args.root)["config"]
+    for opt, key in _STORED.items():
+        given = getattr(args, opt)
+        if given != parser.get_default(opt) and given != stored[key]:
+            raise HclmError(f"--{opt.replace('_', '-')} {given} differs from the resumed recording's {stored[key]!r} "
+                            f"({args.root}); leave it out with --resume")
+    if args.no_images and stored["use_images"]:
+        raise HclmError(f"--no-images differs from the resumed recording at {args.root}; leave it out with --resume")
+    overrides = {k: v for k, v in (("episodes", args.episodes), ("until_kept", args.until_kept)) if v is not None}
+    return config_cls.from_journal(args.root, push_to_hub=args.push_to_hub, **overrides)
+
+
+def _run(recorder, args) -> int:
     code = 0
     try:
-        recorder.run(progress=True)
+        recorder.run(progress=True, jobs=args.jobs, ray_address=args.ray_address)
     except KeyboardInterrupt:
-        print("hclm-record: interrupted; finished episodes are saved", file=sys.stderr)
+        print("hclm-record: interrupted; every finished episode is saved (continue with --resume)", file=sys.stderr)
         code = INTERRUPTED_EXIT_CODE
+    except HclmError as exc:
+        print(f"hclm-record: {exc}", file=sys.stderr)
+        return 2
     emit(recorder.summary.as_dict(), args.json)
     return code
 
