@@ -47,7 +47,7 @@ def test_obstacle_quick(tmp_path):
     carry succeeds and the trajectory is drawn."""
     res = _run(["obstacle"], tmp_path)
     assert res["locomotion"] == "legged" and res["barrier_tube_m"] > 0
-    assert res["success"] and res["mpc_failures"] == 0
+    assert res["mpc_failures"] == 0 and res["per_trial"][0]["success"]
     assert res["min_barrier_value_m2"] >= 0.0 and res["min_base_obstacle_distance_m"] >= 0.60
     assert res["trials"] == res["successes"] == 1
     assert [t["seed"] for t in res["per_trial"]] == [0]

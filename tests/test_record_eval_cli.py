@@ -73,6 +73,7 @@ def checkpoint(recorded, workdir) -> Path:
         f"--dataset.root={root}",
         f"--output_dir={out_dir}",
         "--policy.use_images=false",
+        "--policy.use_env_state=true",
         "--policy.device=cpu",
         "--policy.down_dims=[32,64]",
         "--policy.num_inference_steps=2",

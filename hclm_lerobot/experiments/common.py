@@ -12,9 +12,12 @@ import os
 import subprocess
 import sys
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
+from hclm_lerobot.rollout.parallel import default_jobs, ordered_map, worker_count
 from hclm_lerobot.tasks.session import wbc_config
+from hclm_lerobot.viz.progress import progress
 from hclm_lerobot.wbc.controller import WBCConfig
 from hclm_lerobot.wbc.locomotion import LocomotionMode
 
@@ -23,11 +26,15 @@ __all__ = ["RunOptions", "run_command", "write_json"]
 
 @dataclass(frozen=True)
 class RunOptions:
-    """The simulation and controller options of a study: ``locomotion`` (``SessionConfig.locomotion``)
-    and ``qp_fallback`` (``WBCConfig.qp_fallback``; None: the controller's default)."""
+    """The simulation, controller and parallel options of a study: ``locomotion``
+    (``SessionConfig.locomotion``), ``qp_fallback`` (``WBCConfig.qp_fallback``; None: the
+    controller's default), and where its episodes run (``jobs``, ``ray_address``:
+    :func:`~hclm_lerobot.rollout.parallel.ordered_map`)."""
 
     locomotion: str = "legged"
     qp_fallback: str | None = None
+    jobs: int | None = 1  # worker processes for the study's episodes (None: the machine's cores)
+    ray_address: str | None = None  # run them as Ray actors instead (rollout.parallel)
 
     def __post_init__(self) -> None:
         LocomotionMode.parse(self.locomotion)  # ConfigError naming the modes
@@ -37,14 +44,45 @@ class RunOptions:
         """The whole-body controller's config of these options."""
         return wbc_config(self.qp_fallback)
 
-    def argv(self) -> list[str]:
-        """These options as ``hclm-eval`` / ``hclm-record`` arguments."""
-        return ["--locomotion", self.locomotion, *([] if self.qp_fallback is None else ["--qp-fallback", self.qp_fallback])]
+    def argv(self, side_by_side: int = 1) -> list[str]:
+        """These options as ``hclm-eval`` / ``hclm-record`` arguments, for one of ``side_by_side``
+        such commands running at once (each gets its share of the cores as ``--jobs``)."""
+        argv = ["--locomotion", self.locomotion, "--jobs", str(max(1, default_jobs() // max(1, side_by_side)))]
+        if self.qp_fallback is not None:
+            argv += ["--qp-fallback", self.qp_fallback]
+        if self.ray_address is not None:
+            argv += ["--ray-address", self.ray_address]
+        return argv
+
+    def side_by_side(self, items: int) -> int:
+        """How many of ``items`` commands run at once: ``jobs`` (None: the cores), at most ``items``."""
+        return worker_count(self.jobs, items)
 
     @classmethod
     def from_args(cls, args) -> "RunOptions":
         """From parsed ``hclm-*`` options (``--locomotion``, ``--qp-fallback``)."""
-        return cls(locomotion=args.locomotion, qp_fallback=getattr(args, "qp_fallback", None))
+        return cls(locomotion=args.locomotion, qp_fallback=getattr(args, "qp_fallback", None),
+                   jobs=getattr(args, "jobs", 1), ray_address=getattr(args, "ray_address", None))
+
+    def map(self, task, items, setup=None):
+        """``task(state, item)`` (``task(item)`` without ``setup``) over ``items`` in item order, on
+        this study's workers, with one progress bar; the worker state is ``setup()``."""
+        items = list(items)
+        name = getattr(getattr(task, "func", task), "__name__", "episodes").strip("_")
+        kwargs = {"setup": setup} if setup is not None else {}
+        if setup is None:
+            task = partial(_stateless, task)
+        bar = progress(total=len(items), desc=name)
+        try:
+            for result in ordered_map(task, items, self.jobs, ray_address=self.ray_address, **kwargs):
+                bar.update(1)
+                yield result
+        finally:
+            bar.close()
+
+
+def _stateless(task, _state, item):
+    return task(item)
 
 
 def write_json(path: Path, data: dict) -> None:

@@ -9,6 +9,7 @@ time (``compliance_internal_force.png``) and its peak show what the admittance a
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from functools import partial
 from pathlib import Path
 
 from hclm_lerobot.errors import ConfigError
@@ -16,7 +17,6 @@ from hclm_lerobot.experiments.common import RunOptions, write_json
 from hclm_lerobot.tasks.perturbations import ReferenceDrift
 from hclm_lerobot.tasks.session import Session, SessionConfig
 from hclm_lerobot.viz import plots
-from hclm_lerobot.viz.progress import progress
 from hclm_lerobot.wbc.controller import WBCConfig
 
 __all__ = ["COMPLIANCE_CASES", "ComplianceStudy", "compliance_trial", "run", "run_drifted_expert"]
@@ -96,12 +96,17 @@ def compliance_trial(task: str, admittance: bool, seed: int, rate_m_s: float, lo
     return out
 
 
+def _trial(study: ComplianceStudy, wbc: WBCConfig, case: tuple[str, bool]) -> dict:
+    task, admittance = case
+    return compliance_trial(task, admittance, study.seed, study.drift_rate_m_s, study.options.locomotion, wbc=wbc)
+
+
 def run(study: ComplianceStudy) -> dict:
     """Peak ‖f_int‖ with and without admittance, per task; the figure and ``compliance.json``."""
     tasks = QUICK_TASKS if study.quick else tuple(COMPLIANCE_CASES)
     wbc = study.wbc()
-    runs = [compliance_trial(task, adm, study.seed, study.drift_rate_m_s, study.options.locomotion, wbc=wbc)
-            for task in progress(tasks, desc="compliance") for adm in (True, False)]
+    cases = [(task, adm) for task in tasks for adm in (True, False)]
+    runs = list(study.options.map(partial(_trial, study, wbc), cases))
     panels = {task: [(r["t"], r["f_int_n"], ("with" if r["admittance"] else "without") + " admittance")
                      for r in runs if r["task"] == task] for task in tasks}
     figure = plots.compliance_internal_force(panels, f"drift {study.drift_rate_m_s * 100:.0f} cm/s",

@@ -24,7 +24,7 @@ __all__ = ["LatencyStudy", "max_tolerated_latency", "run"]
 @dataclass(frozen=True)
 class LatencyStudy:
     """``trials`` seeded episodes of ``task`` per latency in ``latencies_ms`` (increasing);
-    ``jobs`` latencies evaluated at a time (one ``hclm-eval`` process each)."""
+    ``options.jobs`` latencies evaluated at a time (one ``hclm-eval`` process each, sharing the cores)."""
 
     output_dir: Path
     policy: Path
@@ -35,15 +35,14 @@ class LatencyStudy:
     latencies_ms: tuple[float, ...] = (0.0, 100.0, 200.0, 300.0, 400.0, 600.0)
     trials: int = 10
     tolerance: float = 0.1
-    jobs: int = 2
     threads: int = 1
     quick: bool = False
 
     def __post_init__(self) -> None:
         if not self.latencies_ms or not all(math.isfinite(x) and x >= 0 for x in self.latencies_ms):
             raise ConfigError(f"latencies must be finite and >= 0 ms, got {self.latencies_ms}")
-        if self.trials < 1 or self.jobs < 1:
-            raise ConfigError(f"{self.trials=} and {self.jobs=} must be >= 1.")
+        if self.trials < 1:
+            raise ConfigError(f"{self.trials=} must be >= 1.")
         if not 0 <= self.tolerance < 1:
             raise ConfigError(f"{self.tolerance=} must lie in [0, 1).")
 
@@ -73,17 +72,19 @@ def run(study: LatencyStudy) -> dict:
     if study.quick and len(latencies) > 1:
         latencies = (latencies[0], latencies[-1])
 
+    at_once = study.options.side_by_side(len(latencies))
+
     def one(latency_ms: float) -> dict:
         res = run_command("hclm_lerobot.scripts.eval", [
             "--task", study.task, "--orientation", study.orientation, "--policy", str(study.policy),
-            "--trials", str(trials), "--seed", str(study.seed), *study.options.argv(),
+            "--trials", str(trials), "--seed", str(study.seed), *study.options.argv(at_once),
             "--latency-ms", str(latency_ms), "--json",
         ], threads=study.threads)
         return {"latency_ms": latency_ms, "latency_steps": res["latency_steps"], "successes": res["successes"],
                 "trials": res["trials"], "success_rate": res["success_rate"], "failures": res["failures"],
                 "n_action_steps": res["n_action_steps"]}
 
-    with ThreadPoolExecutor(max_workers=study.jobs) as pool:
+    with ThreadPoolExecutor(max_workers=at_once) as pool:
         rows = list(pool.map(one, latencies))
     hidden_ms = POLICY_PERIOD_MS * rows[0]["n_action_steps"] / 2
     figure = plots.latency_success([r["latency_ms"] for r in rows], [r["success_rate"] for r in rows], hidden_ms,

@@ -9,6 +9,7 @@ distance, the EE tracking error and success; the first episode's base paths are 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +19,6 @@ from hclm_lerobot.experiments.common import RunOptions, write_json
 from hclm_lerobot.tasks.perturbations import SuddenObstacle
 from hclm_lerobot.tasks.session import Session, SessionConfig
 from hclm_lerobot.viz import plots
-from hclm_lerobot.viz.progress import progress
 from hclm_lerobot.wbc.controller import WBCConfig
 
 __all__ = ["OBSTACLE_BEHIND_M", "OBSTACLE_RADIUS_M", "ObstacleStudy", "obstacle_trial", "run"]
@@ -64,7 +64,6 @@ def obstacle_trial(seed: int, locomotion: str, t_appear_s: float, wbc: WBCConfig
     session.reset(seed, perturbations=[SuddenObstacle(tuple(centre), OBSTACLE_RADIUS_M, t_appear_s)])
     base_xy, ee_err, h_min = [], [], float("inf")
     rho = session.controller.config.mpc.robot_radius_m + session.controller.config.mpc.margin_m
-    bar = progress(total=round(session.time_limit_s * 20), desc=f"obstacle seed {seed}")
     while not session.outcome.done:
         act = session.expert_action()
         session.step(act.pos, act.quat, act.gripper)
@@ -74,8 +73,6 @@ def obstacle_trial(seed: int, locomotion: str, t_appear_s: float, wbc: WBCConfig
         if session.perturbation_state.get("obstacle_on"):
             d = np.linalg.norm(o.base_pos[0, :2] - centre)
             h_min = min(h_min, d * d - (OBSTACLE_RADIUS_M + rho) ** 2)
-        bar.update(1)
-    bar.close()
     base_xy, ee_err = np.array(base_xy), np.array(ee_err)
     out = {
         "seed": seed, "success": bool(session.outcome.success), "failure": session.outcome.reason,
@@ -90,12 +87,16 @@ def obstacle_trial(seed: int, locomotion: str, t_appear_s: float, wbc: WBCConfig
     return out
 
 
+def _trial(options: RunOptions, t_appear_s: float, seed: int) -> dict:
+    return obstacle_trial(seed, options.locomotion, t_appear_s, wbc=options.wbc())
+
+
 def run(study: ObstacleStudy) -> dict:
     """The episodes, the first one's figure and ``obstacle.json`` (per trial and over all trials)."""
     t_appear = QUICK_APPEAR_S if study.quick else APPEAR_S
     trials = 1 if study.quick else study.trials
-    wbc = study.options.wbc()
-    runs = [obstacle_trial(study.seed + k, study.options.locomotion, t_appear, wbc=wbc) for k in range(trials)]
+    seeds = [study.seed + k for k in range(trials)]
+    runs = list(study.options.map(partial(_trial, study.options, t_appear), seeds))
     first = runs[0]
     out = study.output_dir
     figure = plots.obstacle_trajectory(first["base_xy"], first["centre"], OBSTACLE_RADIUS_M, first["rho"],

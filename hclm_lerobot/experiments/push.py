@@ -15,6 +15,7 @@ from __future__ import annotations
 import sys
 from collections import Counter
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +25,6 @@ from hclm_lerobot.experiments.common import RunOptions, write_json
 from hclm_lerobot.tasks.perturbations import LateralPush
 from hclm_lerobot.tasks.session import Session, SessionConfig
 from hclm_lerobot.viz import plots
-from hclm_lerobot.viz.progress import progress
 from hclm_lerobot.wbc.controller import WBCConfig
 
 __all__ = ["PUSH_DURATIONS_S", "PUSH_FORCES_N", "PushStudy", "push_trial", "run", "task_push_episode"]
@@ -115,39 +115,50 @@ def task_push_episode(session: Session, force_n: float, duration_s: float, seed:
             "reason": None if out.success else out.reason, "t": t, "ee": ee, "base": base}
 
 
+def _standing_push(options: RunOptions, seed: int, push: tuple[float, float]) -> dict:
+    return push_trial(push[0], push[1], seed, locomotion=options.locomotion, wbc=options.wbc())
+
+
+def _task_session(task: str, options: RunOptions) -> Session:
+    return Session(SessionConfig(task=task, locomotion=options.locomotion, render_cameras=False, wbc=options.wbc()))
+
+
+def _task_push(session: Session, job: tuple[float, float, int, float]) -> dict:
+    return task_push_episode(session, *job)
+
+
 def run_task_push(study: PushStudy, forces, durations) -> dict:
     """Success rate of the expert under pushes during ``study.task`` (against unperturbed runs)."""
     seeds = [study.seed + k for k in range(study.trials_per_cell)]
-    session = Session(SessionConfig(task=study.task, locomotion=study.options.locomotion, render_cameras=False,
-                                    wbc=study.options.wbc()))
-    cells, nominal, series = [], {}, None
+    grid = [(0.0, 0.1)] + [(f, d) for f in forces for d in durations]  # first: unperturbed
+    jobs = [(f, d, seed, study.push_at_s) for f, d in grid for seed in seeds]
+    episodes = study.options.map(_task_push, jobs, setup=partial(_task_session, study.task, study.options))
     try:
-        bar = progress(total=len(seeds) * (1 + len(forces) * len(durations)), desc=f"push on {study.task}")
-        for seed in seeds:
-            nominal[seed] = task_push_episode(session, 0.0, 0.1, seed, study.push_at_s)
-            bar.update()
-        base_rate = sum(r["success"] for r in nominal.values()) / len(seeds)
-        for f in forces:
-            for d in durations:
-                runs = []
-                for seed in seeds:
-                    runs.append(task_push_episode(session, f, d, seed, study.push_at_s))
-                    bar.update()
-                rate = sum(r["success"] for r in runs) / len(runs)
-                cells.append({"force_n": f, "duration_s": d, "successes": sum(r["success"] for r in runs), "trials": len(runs),
-                              "success_rate": rate, "drop": base_rate - rate,
-                              "failures": dict(Counter(r["reason"] for r in runs if not r["success"]))})
-                if (f, d) == SERIES_PUSH:
-                    pushed, ref = runs[0], nominal[seeds[0]]
-                    n = min(len(pushed["t"]), len(ref["t"]))
-                    series = {
-                        "seed": seeds[0], "t": pushed["t"][:n],
-                        "ee_dev_m": np.linalg.norm(np.subtract(pushed["ee"][:n], ref["ee"][:n]), axis=1).tolist(),
-                        "base_dev_m": np.linalg.norm(np.subtract(pushed["base"][:n], ref["base"][:n])[:, :2], axis=1).tolist(),
-                    }
-        bar.close()
+        return _task_cells(study, forces, durations, seeds, episodes)
     finally:
-        session.close()
+        episodes.close()  # the workers' sessions close
+
+
+def _task_cells(study: PushStudy, forces, durations, seeds: list[int], episodes) -> dict:
+    """The task grid's figures from its episodes (the unperturbed ones first, then cell by cell)."""
+    nominal = {seed: next(episodes) for seed in seeds}
+    base_rate = sum(r["success"] for r in nominal.values()) / len(seeds)
+    cells, series = [], None
+    for f in forces:
+        for d in durations:
+            runs = [next(episodes) for _ in seeds]
+            rate = sum(r["success"] for r in runs) / len(runs)
+            cells.append({"force_n": f, "duration_s": d, "successes": sum(r["success"] for r in runs), "trials": len(runs),
+                          "success_rate": rate, "drop": base_rate - rate,
+                          "failures": dict(Counter(r["reason"] for r in runs if not r["success"]))})
+            if (f, d) == SERIES_PUSH:
+                pushed, ref = runs[0], nominal[seeds[0]]
+                n = min(len(pushed["t"]), len(ref["t"]))
+                series = {
+                    "seed": seeds[0], "t": pushed["t"][:n],
+                    "ee_dev_m": np.linalg.norm(np.subtract(pushed["ee"][:n], ref["ee"][:n]), axis=1).tolist(),
+                    "base_dev_m": np.linalg.norm(np.subtract(pushed["base"][:n], ref["base"][:n])[:, :2], axis=1).tolist(),
+                }
     return {"task": study.task, "push_at_s": study.push_at_s, "seeds": seeds, "unperturbed_success_rate": base_rate,
             "unperturbed_failures": dict(Counter(r["reason"] for r in nominal.values() if not r["success"])),
             "cells": cells, "series_100n_0p2s": series}
@@ -174,10 +185,9 @@ def run(study: PushStudy) -> dict:
     """The standing grid, then (``task_trials > 0``) the task grid; figures and ``push.json``."""
     forces = QUICK_FORCES_N if study.quick else PUSH_FORCES_N
     durations = QUICK_DURATIONS_S if study.quick else PUSH_DURATIONS_S
-    loco, wbc = study.options.locomotion, study.options.wbc()
-    results = [push_trial(f, d, study.seed, locomotion=loco, wbc=wbc)
-               for f in progress(forces, desc="push") for d in durations]
-    baseline = push_trial(0.0, SERIES_PUSH[1], study.seed, locomotion=loco, wbc=wbc)
+    loco = study.options.locomotion
+    pushes = [(f, d) for f in forces for d in durations] + [(0.0, SERIES_PUSH[1])]  # last: no push
+    *results, baseline = study.options.map(partial(_standing_push, study.options, study.seed), pushes)
     out = study.output_dir
     grid = {k: np.full((len(durations), len(forces)), np.nan) for k in ("ee_dev_max_m", "base_dev_max_m", "fallen")}
     for r in results:

@@ -43,7 +43,7 @@ def table1_frames(text: str) -> tuple[str, ...]:
 class Table1Study:
     """The table's scenarios, frames and size. ``recipe_overrides`` replaces recipe fields for every
     scenario (e.g. ``{"train_steps": 3000}``); ``samples`` overrides the policies' K at evaluation;
-    ``jobs`` policies train / evaluate at a time (one process each)."""
+    ``options.jobs`` policies train / evaluate at a time (one process each, sharing the cores)."""
 
     output_dir: Path
     seed: int = 0
@@ -55,7 +55,6 @@ class Table1Study:
     samples: int | None = None
     reuse_data: bool = False
     reuse_policies: bool = False
-    jobs: int = 2
     threads: int = 1
     quick: bool = False
 
@@ -63,8 +62,8 @@ class Table1Study:
         if not self.tasks:
             raise ConfigError("Table1Study.tasks is empty.")
         table1_frames(",".join(self.frames))
-        if self.trials < 1 or self.jobs < 1:
-            raise ConfigError(f"{self.trials=} and {self.jobs=} must be >= 1.")
+        if self.trials < 1:
+            raise ConfigError(f"{self.trials=} must be >= 1.")
         unknown = set(self.recipe_overrides) - set(Table1Recipe.__dataclass_fields__)
         if unknown:
             raise ConfigError(f"recipe overrides {sorted(unknown)} are no Table1Recipe fields.")
@@ -100,7 +99,7 @@ def record_argv(study: Table1Study, task: str, root: Path) -> list[str]:
             "--seed", str(study.seed), *study.options.argv(), *study.recipe(task).record_argv(), "--json"]
 
 
-def _policy_cells(study: Table1Study, task: str, frame: str, train_seed: int, root: Path) -> list[dict]:
+def _policy_cells(study: Table1Study, task: str, frame: str, train_seed: int, root: Path, at_once: int) -> list[dict]:
     """Train one policy (or reuse it) and evaluate it under both orientations."""
     run_dir = policy_dir(study.output_dir, task, frame, train_seed)
     ckpt = run_dir / "checkpoints" / "last" / "pretrained_model"
@@ -119,7 +118,7 @@ def _policy_cells(study: Table1Study, task: str, frame: str, train_seed: int, ro
         res = run_command("hclm_lerobot.scripts.eval", [
             "--task", task, "--orientation", orientation, "--frame", frame, "--policy", str(ckpt),
             "--trials", str(study.eval_trials), "--seed", str(study.seed + TABLE1_EVAL_SEED_OFFSET),
-            *study.options.argv(), "--json",
+            *study.options.argv(at_once), "--json",
             *(["--samples", str(study.samples)] if study.samples is not None else []),
         ], threads=study.threads)
         cells.append({"task": task, "frame": frame, "train_seed": train_seed, "orientation": orientation,
@@ -157,8 +156,9 @@ def run(study: Table1Study) -> dict:
         else:
             demos[task] = json.loads((root / "meta" / "info.json").read_text())["total_episodes"]
         jobs = [(frame, s) for s in study.recipe(task).train_seeds for frame in study.frames]
-        with ThreadPoolExecutor(max_workers=study.jobs) as pool:  # the policies train / evaluate side by side
-            for policy_cells in pool.map(lambda job: _policy_cells(study, task, *job, root), jobs):
+        at_once = study.options.side_by_side(len(jobs))
+        with ThreadPoolExecutor(max_workers=at_once) as pool:  # the policies train / evaluate side by side
+            for policy_cells in pool.map(lambda job: _policy_cells(study, task, *job, root, at_once), jobs):
                 cells += [{**c, "demos": demos[task]} for c in policy_cells]
     table = table_markdown(cells, study.tasks)
     out.mkdir(parents=True, exist_ok=True)

@@ -12,6 +12,10 @@
 
 Every study takes ``--output-dir``, ``--seed``, ``--quick`` (its smallest size, for tests), prints
 progress on stderr and, with ``--json``, its figures as one JSON object on the last stdout line.
+The simulated studies take ``--locomotion``, ``--qp-fallback``, ``--jobs`` and ``--ray-address``:
+their episodes run in worker processes (or Ray actors), seed for seed as in one process; ``table1``
+and ``latency`` run that many ``hclm-record`` / ``hclm-train`` / ``hclm-eval`` commands at once,
+sharing the cores.
 
 Example:
     hclm-experiment table1 --output-dir outputs/table1 --json
@@ -24,7 +28,7 @@ import time
 from pathlib import Path
 
 from hclm_lerobot.errors import HclmError
-from hclm_lerobot.scripts._cli import add_controller_options, add_json_option, add_sim_options, emit
+from hclm_lerobot.scripts._cli import add_controller_options, add_json_option, add_parallel_options, add_sim_options, emit
 
 STUDIES = ("table1", "push", "obstacle", "compliance", "latency", "openloop")
 
@@ -57,7 +61,6 @@ def _add_table1(s: argparse.ArgumentParser) -> None:
     s.add_argument("--tasks", default=None, help="comma-separated scenarios (default: all four)")
     s.add_argument("--frames", default="W,BW", help="policies to train and evaluate: W, BW or both")
     s.add_argument("--trials", type=_positive_int, default=None, help="evaluation trials per cell (default: 20)")
-    s.add_argument("--jobs", type=_positive_int, default=2, help="policies trained / evaluated at a time")
     s.add_argument("--threads", type=_positive_int, default=1, help="torch/OpenMP threads per process")
     s.add_argument("--reuse-data", action="store_true", help="keep an already recorded dataset under OUTPUT_DIR/data")
     s.add_argument("--reuse-policies", action="store_true",
@@ -88,6 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
         if name != "openloop":
             add_sim_options(s)
             add_controller_options(s)
+            add_parallel_options(s)
         if name == "table1":
             _add_table1(s)
         if name == "push":
@@ -110,7 +114,6 @@ def build_parser() -> argparse.ArgumentParser:
                            help="comma-separated latencies [ms]")
             s.add_argument("--trials", type=_positive_int, default=10)
             s.add_argument("--tolerance", type=float, default=0.1, help="success-rate drop that counts as a drop")
-            s.add_argument("--jobs", type=_positive_int, default=2, help="latencies evaluated at a time")
             s.add_argument("--threads", type=_positive_int, default=1)
         if name == "openloop":
             s.add_argument("--policy", type=Path, required=True, help="hclm_diffusion checkpoint (pretrained_model folder)")
@@ -140,8 +143,7 @@ def study(args: argparse.Namespace):
         tasks = tuple(t.strip() for t in args.tasks.split(",")) if args.tasks else tuple(TABLE1_RECIPES)
         cfg = mod.Table1Study(**common_kw, tasks=tasks, frames=mod.table1_frames(args.frames),
                               trials=args.trials or TABLE1_TRIALS, recipe_overrides=overrides, samples=args.samples,
-                              reuse_data=args.reuse_data, reuse_policies=args.reuse_policies, jobs=args.jobs,
-                              threads=args.threads)
+                              reuse_data=args.reuse_data, reuse_policies=args.reuse_policies, threads=args.threads)
     elif args.experiment == "push":
         from hclm_lerobot.experiments import push as mod
 
@@ -160,7 +162,7 @@ def study(args: argparse.Namespace):
 
         cfg = mod.LatencyStudy(**common_kw, policy=args.policy, task=args.task, orientation=args.orientation,
                                latencies_ms=args.latencies, trials=args.trials, tolerance=args.tolerance,
-                               jobs=args.jobs, threads=args.threads)
+                               threads=args.threads)
     else:
         from hclm_lerobot.experiments import openloop as mod
 

@@ -11,7 +11,7 @@ These defaults are added unless the command line sets them already:
     --dataset.video_backend=pyav             (torchcodec needs a system FFmpeg)
 
 ``--frame BW|W`` sets ``--policy.frame`` (BW: canonical, the default of the policy; W: world).
-``--in-memory`` serves a low-dimensional dataset (no cameras, e.g. with ``--policy.use_images=false``)
+``--in-memory`` serves a low-dimensional dataset (no cameras: ``--policy.use_images=false --policy.use_env_state=true``)
 from memory: the same training, about 80x faster data loading on CPU
 (:mod:`hclm_lerobot.datasets.in_memory`).
 
