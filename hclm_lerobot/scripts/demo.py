@@ -36,13 +36,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    from hclm_lerobot.errors import HclmError
     from hclm_lerobot.tasks.session import Session, SessionConfig
     from hclm_lerobot.sim.scene import THIRD_PERSON_ANTIALIASED
     from hclm_lerobot.viz.video import VideoWriter, compose_frame
 
-    session = Session(SessionConfig(task=args.task, orientation=args.orientation, seed=args.seed, locomotion=args.locomotion,
-                                    wbc=wbc_config(args)))
+    try:
+        config = SessionConfig(task=args.task, orientation=args.orientation, seed=args.seed, locomotion=args.locomotion,
+                               wbc=wbc_config(args))
+    except HclmError as exc:
+        parser.error(str(exc))
+    session = Session(config)
     third_quality = THIRD_PERSON_ANTIALIASED if args.antialias else None  # None: SceneConfig.third_person_quality
     out_dir = args.output_dir
     out_dir.mkdir(parents=True, exist_ok=True)
