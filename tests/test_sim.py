@@ -121,8 +121,9 @@ def test_fisheye_remap_fixed_point_side_by_side_and_flip_match_the_float_remap()
 
 def test_one_pass_wrist_render_equals_separate_renders(scene):
     """render_wrists draws both pinhole views side by side in one framebuffer; each fisheye image
-    equals the camera rendered alone (a rare rasterisation tie may move one grey level)."""
-    scene.reset(SEPARATED)
+    equals the camera rendered alone (a rare rasterisation tie may move one grey level). The robots
+    face different ways, so a headlight left on the first camera would shade the second view wrongly."""
+    scene.reset(((0.0, 0.0, 0.0), (0.3, 1.5, 2.5)))
     scene.step(30)
     both = scene.render_wrists()
     for i in (0, 1):

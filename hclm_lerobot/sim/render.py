@@ -3,7 +3,8 @@
 :class:`OffscreenView` owns one OpenGL context (the backend ``MUJOCO_GL`` selects), one
 ``MjrContext`` built for its own framebuffer and :class:`RenderQuality`, and one ``MjvScene``.
 :meth:`OffscreenView.render` builds the scene once (``mjv_updateScene``: geoms and lights), then for
-each camera sets the scene's camera (``mjv_updateCamera``) and draws it into its own viewport, the
+each further camera sets the scene's camera (``mjv_updateCamera``) and its lights
+(``mjv_makeLights``: the headlight follows the camera), and draws each into its own viewport, the
 views side by side in one framebuffer, and reads the pixels once (``mjr_readPixels``) into a buffer
 allocated at construction. Rows come out bottom-up (OpenGL's order); the caller folds the flip into
 its remap (:class:`~hclm_lerobot.sim.camera.FisheyeRemap`) or its copy.
@@ -113,8 +114,9 @@ class OffscreenView:
         m, scn = self.model, self.scene
         mujoco.mjv_updateScene(m, data, self.option, None, cameras[0], mujoco.mjtCatBit.mjCAT_ALL.value, scn)
         for k, cam in enumerate(cameras):
-            if k:
+            if k:  # this camera, and the headlight that rides on it
                 mujoco.mjv_updateCamera(m, data, cam, scn)
+                mujoco.mjv_makeLights(m, data, scn)
             mujoco.mjr_render(self._rects[k], scn, self._ctx)
         pixels = self._pixels[n - 1]
         mujoco.mjr_readPixels(pixels, None, self._read_rects[n - 1], self._ctx)
