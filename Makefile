@@ -1,5 +1,6 @@
 # One virtual environment in .venv (Python 3.12, selected by .python-version through pyenv).
 # `make demo` and `make test` are the README's two commands; each sets up what it needs first.
+# `make test-fast` is the development loop: the suite without the tests marked slow (tests/conftest.py).
 PYTHON_BOOT ?= $(shell command -v python3.12 2>/dev/null || echo $(HOME)/.pyenv/versions/3.12.1/bin/python)
 VENV := .venv
 PY := $(VENV)/bin/python
@@ -8,7 +9,16 @@ OUT ?= outputs/demo
 export MUJOCO_GL ?= egl
 export HF_HUB_OFFLINE ?= 1
 
-.PHONY: setup demo test bench clean
+# make test runs the files on both cores (pytest-xdist); a worker takes whole files, so a module's
+# fixtures (recorded datasets, trained checkpoints) are built once. PYTEST_WORKERS=0: one process.
+PYTEST_WORKERS ?= 2
+PYTEST_ARGS ?=
+# pytest's exit code 5 (no test collected) fails the target like any other failure, with a message.
+define run_pytest
+$(PY) -m pytest $(1) $(PYTEST_ARGS) || { rc=$$?; [ $$rc -ne 5 ] || echo "pytest collected no tests" >&2; exit $$rc; }
+endef
+
+.PHONY: setup demo test test-fast bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON_BOOT) -m venv $(VENV)
@@ -25,7 +35,10 @@ demo: $(STAMP)
 	$(VENV)/bin/hclm-demo --output-dir $(OUT) --json
 
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(call run_pytest,-q -n $(PYTEST_WORKERS) --dist loadfile)
+
+test-fast: $(STAMP)
+	$(call run_pytest,-q -m "not slow")
 
 bench: $(STAMP)
 	$(VENV)/bin/hclm-bench --json

@@ -8,8 +8,10 @@
 3. **Evaluate** the checkpoint in closed loop on fresh seeds
    (:class:`~hclm_lerobot.rollout.evaluation.AsyncChunkPolicy` + ``run_trial``; the same code as ``hclm-eval``).
 
-To stay cheap the policy is the privileged low-dimensional one (``use_images=False, use_env_state=True``: it sees both EE poses,
-the grippers and the task's object poses, no cameras), with a small U-Net and a few DDIM steps.
+To stay cheap the policy is the privileged low-dimensional one (``use_images=False,
+use_env_state=True``: it sees both EE poses, the grippers and the task's object poses, no
+cameras), with a small U-Net and a few DDIM steps. The default policy looks at the wrist images
+instead (drop those two fields and record with images: ``RecorderConfig(use_images=True)``).
 A handful of training steps teaches it nothing useful: the point is the pipeline. For a real
 policy record 50 full episodes and train for thousands of steps (README: the Table I recipe).
 
@@ -71,8 +73,8 @@ def main() -> None:
 
     # 2. Train: LeRobot's training loop on the recorded dataset, policy in the canonical frame BW.
     policy = HCLMDiffusionConfig(
-        frame="BW", use_images=False, use_env_state=True, device="cpu", down_dims=(32, 64), num_inference_steps=2,
-        num_action_samples=1, push_to_hub=False,
+        frame="BW", use_images=False, use_env_state=True, device="cpu", down_dims=(32, 64),
+        num_inference_steps=2, num_action_samples=1, push_to_hub=False,
     )
     train_dir = args.out / "train"
     train(TrainPipelineConfig(

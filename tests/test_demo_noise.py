@@ -15,19 +15,20 @@ from hclm_lerobot.tasks.session import Session, SessionConfig, ou_step
 
 
 def test_ou_step_has_the_stated_stationary_std_and_correlation():
+    """500 independent processes (rows of robots stacked) for 220 steps, the first 120 (12 tau) dropped."""
     sigma, dt, tau = 0.01, 0.05, 0.5
     rng = np.random.default_rng(0)
-    n = np.zeros((2, 3))
+    n = np.zeros((500, 2, 3))
     xs = []
-    for _ in range(60_000):
-        n = ou_step(n, rng.standard_normal((2, 3)), sigma, dt, tau)
+    for _ in range(220):
+        n = ou_step(n, rng.standard_normal(n.shape), sigma, dt, tau)
         xs.append(n.copy())
-    x = np.array(xs[1000:]).reshape(len(xs) - 1000, -1)
+    x = np.array(xs[120:]).reshape(100, 500, 6)  # (time, process, axis)
     # The 2 sqrt(3) sigma norm cap trims the tails a little: std within 5 % of sigma.
-    assert np.std(x, axis=0) == pytest.approx(np.full(6, sigma), rel=0.05)
-    lag1 = np.mean([np.corrcoef(x[:-1, j], x[1:, j])[0, 1] for j in range(6)])
+    assert np.std(x, axis=(0, 1)) == pytest.approx(np.full(6, sigma), rel=0.05)
+    lag1 = np.mean([np.corrcoef(x[:-1, :, j].ravel(), x[1:, :, j].ravel())[0, 1] for j in range(6)])
     assert lag1 == pytest.approx(np.exp(-dt / tau), abs=0.01)
-    assert np.linalg.norm(np.array(xs).reshape(-1, 2, 3), axis=-1).max() <= 2 * np.sqrt(3) * sigma + 1e-12
+    assert np.linalg.norm(np.array(xs), axis=-1).max() <= 2 * np.sqrt(3) * sigma + 1e-12
 
 
 def _ctx() -> ExpertContext:
