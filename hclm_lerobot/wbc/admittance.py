@@ -244,6 +244,11 @@ class CooperativeAdmittance:
         """``f_int`` (2, 6) of the last update (zeros when it was inactive), a copy."""
         return self._last_f_int.copy()
 
+    def idle(self) -> np.ndarray:
+        """:meth:`update` while the object is not held by both grippers: zero yield (2, 6), no internal wrench."""
+        self._last_f_int = np.zeros((N_ARMS, WRENCH_DIM))
+        return np.zeros((N_ARMS, WRENCH_DIM))
+
     def update(self, ee_positions_world, object_position_world, wrenches_world, both_grasping: bool) -> np.ndarray:
         """Per-arm yield twists (2, 6) ``[v (m/s); ω (rad/s)]``, world frame.
 

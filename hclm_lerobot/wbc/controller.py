@@ -244,6 +244,9 @@ class WholeBodyController:
             for _ in range(N_ROBOTS)
         ]
         self._deadband = np.asarray(cfg.base_cmd_deadband)
+        self._zeros_23 = np.zeros((N_ROBOTS, 3))
+        self._zeros_23.setflags(write=False)
+        self._bmc_damping = 1e-3 * np.eye(6)  # base_motion_correction's μ I
         self._qd_limit = cfg.qp.limits.velocity_limit[6:]
         self._barrier_cfg = cfg.barrier_mpc  # built once: each replace() re-validates the MPCConfig
         self.mpc = [KinematicMPC(self._barrier_cfg) for _ in range(N_ROBOTS)]
@@ -269,6 +272,7 @@ class WholeBodyController:
         self._from = EETargets(np.array(pos), np.array(quat), np.zeros(N_ROBOTS))
         self._to = self._from
         self._ticks_since_waypoint = self.config.ticks_per_waypoint
+        self._ff_v = self._ff_w = np.zeros((N_ROBOTS, 3))
         self._q_cmd = [self.scene.arm_q(i) for i in range(N_ROBOTS)]
         self._q_lead = [np.zeros(arx.N_ARM) for _ in range(N_ROBOTS)]
         self._adm_offset = np.zeros((N_ROBOTS, 6))
@@ -291,6 +295,10 @@ class WholeBodyController:
         self._from = EETargets(*self.current_target()[:2], self._to.gripper)
         self._to = targets
         self._ticks_since_waypoint = 0
+        # feed-forward twist of the waypoint period: the waypoints' rate
+        dt = self.config.waypoint_dt_s
+        self._ff_v = (self._to.pos - self._from.pos) / dt
+        self._ff_w = np.stack([quat_error_rotvec(self._to.quat[i], self._from.quat[i]) for i in range(N_ROBOTS)]) / dt
         return targets
 
     def set_obstacles(self, obstacles: Sequence[Obstacle]) -> None:
@@ -312,12 +320,7 @@ class WholeBodyController:
         cfg, scene = self.config, self.scene
         target = self.current_target()
         moving = self._ticks_since_waypoint < cfg.ticks_per_waypoint
-        ff_v = (self._to.pos - self._from.pos) / cfg.waypoint_dt_s if moving else np.zeros((N_ROBOTS, 3))
-        ff_w = (
-            np.stack([quat_error_rotvec(self._to.quat[i], self._from.quat[i]) for i in range(N_ROBOTS)]) / cfg.waypoint_dt_s
-            if moving
-            else np.zeros((N_ROBOTS, 3))
-        )
+        ff_v, ff_w = (self._ff_v, self._ff_w) if moving else (self._zeros_23, self._zeros_23)
         base = [scene.base_pose(i) for i in range(N_ROBOTS)]
         q_arm = [scene.arm_q(i) for i in range(N_ROBOTS)]
 
@@ -453,8 +456,7 @@ class WholeBodyController:
             and self.config.admittance.enabled
         )
         if not both:
-            self.admittance.update(np.zeros((2, 3)), np.zeros(3), np.zeros((2, 6)), False)
-            return np.zeros((N_ROBOTS, 6)), 0.0
+            return self.admittance.idle(), 0.0
         obj_pos, _ = self.scene.prop_pose(self.shared_object)
         wrenches = np.stack([self.wrist_wrench_world(i) for i in range(N_ROBOTS)])
         ft_pos = np.stack([self.scene.ft_frame(i)[0] for i in range(N_ROBOTS)])
@@ -498,7 +500,8 @@ class WholeBodyController:
                 v_meas, w_body = scene.base_twist(i)
                 w_meas = quat_to_matrix(quat_b) @ w_body
                 d_base = np.concatenate([v_meas, w_meas]) - nu[:6]
-                qd -= base_motion_correction(jac) @ d_base
+                jq = jac[:, 6:]  # base_motion_correction(jac), with its μ I built once
+                qd -= (jq.T @ np.linalg.solve(jq @ jq.T + self._bmc_damping, jac[:, :6])) @ d_base
             limit = self._qd_limit
             qd = np.minimum(np.maximum(qd, -limit), limit)  # np.clip's values, at less cost
             q_cmd = self._q_cmd[i] + qd * cfg.tick_dt_s

@@ -361,6 +361,14 @@ class KinematicMPC:
         for k, arr in self._qp_out.items():
             qp_buffer.set_res(self._qp_solver.index_out(k), memoryview(arr))
         self._qp_buffer = qp_buffer  # keep the buffer (and the arrays it points to) alive
+        # The solver's input arrays as the QP's matrices: solve() assembles the problem in place
+        # (H symmetric, so its layout is immaterial; A is column-major: C is the transposed view).
+        ins = self._qp_in
+        self._H = ins["h"].reshape(self._n_var, self._n_var)
+        self._C = ins["a"].reshape(self._n_var, self._n_in).T
+        self._C[: self._n_q_rows] = self._c_q  # constant rows
+        self._xy_cols = (N_U * np.arange(self._nb)[:, None] + np.arange(2)).reshape(-1)  # v_x, v_y of each block
+        self._bound_problem = MPCProblem(self._H, ins["g"], self._C, ins["lba"], ins["uba"], ins["lbx"], ins["ubx"])
         self._u_prev: np.ndarray | None = None  # (N, 12), last returned input trajectory
 
     @property
@@ -432,6 +440,11 @@ class KinematicMPC:
         Arguments as :meth:`solve`. Validation errors: :class:`GeometryError` (shapes, non-finite
         values, non-unit quaternions, bad obstacles), :class:`ConfigError` (too many obstacles).
         """
+        problem, lin = self._build(x0, ee_ref_traj, partner_traj, obstacles, base_hold)
+        return MPCProblem(*(a.copy() for a in problem)), lin
+
+    def _build(self, x0, ee_ref_traj, partner_traj, obstacles, base_hold) -> tuple[MPCProblem, Linearisation]:
+        """:meth:`build_problem` into the QP solver's input arrays (valid until the next build)."""
         c = self.cfg
         n, dt, nb = self._n, c.dt_s, self._nb
         x0 = _as_array("x0", x0, (N_X,))
@@ -459,28 +472,28 @@ class KinematicMPC:
         self._gn_hold.reshape(n, _N_HOLD)[:] = hold
         self._gn_eval()
         h_v = (self._w_h @ self._gn_q.reshape(n, N_U * N_U)).reshape(nb, nb, N_U, N_U)
-        H = (2.0 * dt * dt) * h_v.transpose(0, 2, 1, 3).reshape(self._n_var, self._n_var)
+        p = self._bound_problem
+        H = p.H
+        np.multiply(2.0 * dt * dt, h_v.transpose(0, 2, 1, 3).reshape(self._n_var, self._n_var), out=H)
         # effort Σ_j u_jᵀRu_j = Σ_b len_b v_bᵀ R v_b, and the trust region μ‖δ‖²
         H[self._diag] += self._h_diag
-        g = ((2.0 * dt) * (self._w_g @ self._gn_b.reshape(n, N_U)) + self._g_effort * v_bar).reshape(-1)
+        p.g[:] = ((2.0 * dt) * (self._w_g @ self._gn_b.reshape(n, N_U)) + self._g_effort * v_bar).reshape(-1)
 
         # 3. constraints
-        C, lo, hi = self._constraints(x0, x_bar, v_bar, barriers)
-        lb = (self._u_min - v_bar).reshape(-1)
-        ub = (self._u_max - v_bar).reshape(-1)
-        return MPCProblem(H, g, C, lo, hi, lb, ub), Linearisation(v_bar, u_bar, x_bar, barriers)
+        self._constraints(x0, x_bar, v_bar, barriers, p.C, p.l, p.u)
+        np.subtract(self._u_min, v_bar, out=p.lb.reshape(nb, N_U))
+        np.subtract(self._u_max, v_bar, out=p.ub.reshape(nb, N_U))
+        return p, Linearisation(v_bar, u_bar, x_bar, barriers)
 
     def _constraints(
-        self, x0: np.ndarray, x_bar: np.ndarray, v_bar: np.ndarray, barriers: Barriers
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        self, x0: np.ndarray, x_bar: np.ndarray, v_bar: np.ndarray, barriers: Barriers,
+        C: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+    ) -> None:
+        """Rows ``lo <= C δ <= hi`` written into ``C`` (its constant joint rows already in place), ``lo``, ``hi``."""
         c = self.cfg
         n, dt, nb, n_slot = self._n, c.dt_s, self._nb, self._n_slot
-        C = np.zeros((self._n_in, self._n_var))
-        lo = np.empty(self._n_in)
-        hi = np.empty(self._n_in)
         # joint positions at block ends ∈ [min(q_min, q0), max(q_max, q0)]
         nq = self._n_q_rows
-        C[:nq] = self._c_q
         q_end = x_bar[self._block_end, 6:]  # (nb, 6)
         lo[:nq] = (np.minimum(c.limits.q_lower, x0[6:]) - q_end).reshape(-1)
         hi[:nq] = (np.maximum(c.limits.q_upper, x0[6:]) - q_end).reshape(-1)
@@ -501,18 +514,16 @@ class KinematicMPC:
         h_bar, grad = barrier_values(x_bar[:, :2], barriers, c.box_norm_order)  # (N+1, n_slot), (N+1, n_slot, 2)
         coef_strict = dt * (grad[1:] - (1.0 - c.gamma) * grad[:-1])  # (N, n_slot, 2), inputs j < k
         coef_diag = dt * grad[1:]  # input j = k
-        blk = np.zeros((n, n_slot, nb, N_U))
-        blk[..., :2] = (
+        blk = (
             self._w_strict[:, None, :, None] * coef_strict[:, :, None, :]
             + self._w_diag[:, None, :, None] * coef_diag[:, :, None, :]
         )  # (N, n_slot, nb, 2): the per-input coefficients summed over each block
-        C[nb0:] = blk.reshape(n * n_slot, self._n_var)
+        C[nb0:, self._xy_cols] = blk.reshape(n * n_slot, 2 * nb)  # the other entries of these rows stay 0
         with np.errstate(invalid="ignore"):  # inf − inf in inactive slots, replaced below
             rhs = (1.0 - c.gamma) * h_bar[:-1] - h_bar[1:] + c.barrier_tightening_m2  # (N, n_slot)
         rhs[:, ~barriers.active] = -_INFINITE_BOUND
         lo[nb0:] = np.clip(rhs.reshape(-1), -_INFINITE_BOUND, _INFINITE_BOUND)
         hi[nb0:] = _INFINITE_BOUND
-        return C, lo, hi
 
     # ------------------------------------------------------------------ solve
     def solve(
@@ -536,7 +547,7 @@ class KinematicMPC:
         """
         t_start = time.perf_counter()
         x0 = np.asarray(x0, dtype=float)
-        problem, lin = self.build_problem(x0, ee_ref_traj, partner_traj, obstacles, base_hold)
+        problem, lin = self._build(x0, ee_ref_traj, partner_traj, obstacles, base_hold)
         status, delta = self._solve_qp(problem)
         if delta is not None:
             v = np.clip(lin.v_bar + delta.reshape(self._nb, N_U), self._u_min, self._u_max)
@@ -557,12 +568,9 @@ class KinematicMPC:
         The solution is also checked independently: finite, and within ``qp_feasibility_tol``
         of every bound and row.
         """
-        ins = self._qp_in
-        ins["h"][:] = p.H.reshape(-1)  # symmetric: row- and column-major agree
-        ins["g"][:] = p.g
-        ins["a"][:] = p.C.reshape(-1, order="F")
-        ins["lba"][:], ins["uba"][:] = p.l, p.u
-        ins["lbx"][:], ins["ubx"][:] = p.lb, p.ub
+        if p is not self._bound_problem:  # a problem from build_problem: into the solver's arrays
+            q = self._bound_problem
+            q.H[:], q.g[:], q.C[:], q.l[:], q.u[:], q.lb[:], q.ub[:] = p.H, p.g, p.C, p.l, p.u, p.lb, p.ub
         try:
             self._qp_eval()
         except RuntimeError:

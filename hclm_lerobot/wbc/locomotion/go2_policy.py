@@ -112,6 +112,9 @@ class LeggedPolicyLocomotion:
         self._pd_limit = np.asarray(h.leg_torque_limit, dtype=float)
         self._pd_neg_limit = -self._pd_limit
         self._pd_buf = np.empty(12)
+        self._slew = np.array(self.config.command_slew)
+        self._trim_gain = np.array(self.config.trim_gain)
+        self._trim_limit = np.array(self.config.trim_limit)
         self._pd_buf2 = np.empty(12)
         alpha_tau = self.config.torque_lowpass_tau_s
         self._alpha = 1.0 if alpha_tau <= 0 else physics_dt / (alpha_tau + physics_dt)
@@ -145,14 +148,14 @@ class LeggedPolicyLocomotion:
     def _policy_tick(self) -> None:
         cfg, d, h = self.config, self.scene.data, self.handles
         dt = cfg.policy_dt_s
-        self._slewed += np.clip(self._twist_cmd - self._slewed, -np.array(cfg.command_slew), np.array(cfg.command_slew))
+        slew, gain, limit = self._slew, self._trim_gain, self._trim_limit  # np.clip(x, -l, l) as min(max(x, -l), l)
+        self._slewed += np.minimum(np.maximum(self._twist_cmd - self._slewed, -slew), slew)
         walk = self._slewed
         if cfg.track_velocity:
             a = dt / (cfg.trim_lowpass_tau_s + dt)
             self._measured += a * (self.measured_twist() - self._measured)
             error = self._slewed - self._measured
-            limit = np.array(cfg.trim_limit)
-            self._trim = np.clip(self._trim + np.array(cfg.trim_gain) * error * dt, -limit, limit)
+            self._trim = np.minimum(np.maximum(self._trim + gain * error * dt, -limit), limit)
             walk = self._slewed + self._trim
         obs = np.concatenate(
             [
