@@ -190,6 +190,7 @@ def test_jpegxl_installs_from_pypi():
     assert JPEGXL_AVAILABLE
 
 
+@pytest.mark.slow  # the module's recording (hclm-record, about a minute)
 def test_export_follows_umis_layout(exported, original):
     store = zarr.storage.ZipStore(exported, mode="r")
     root = zarr.open_group(store, mode="r")
@@ -227,6 +228,7 @@ def test_export_follows_umis_layout(exported, original):
     np.testing.assert_allclose(p_tcp, state_w[:, :3] + R_ee.apply([convert.P_EE_TCP_M[0], 0, 0]), atol=1e-6)
 
 
+@pytest.mark.slow  # the module's recording (hclm-record, about a minute)
 def test_import_reproduces_the_recordings_bw_state_and_action(imported, original):
     """Export with bases -> import at the same 20 Hz, filter off (the recording is filtered already)."""
     got = _columns(imported, "local/umi")
@@ -247,6 +249,7 @@ def test_import_reproduces_the_recordings_bw_state_and_action(imported, original
     assert provenance["inputs"][0]["fps_source"] == "buffer" and provenance["config"]["environment_state"] is None
 
 
+@pytest.mark.slow  # the module's recording (hclm-record, about a minute)
 def test_import_without_bases_implies_a_level_reference(exported_no_bases, original, work):
     """T_ref = a level base holding robot 1's first gripper pose at the nominal position; W unchanged."""
     root = work / "implied"
@@ -275,6 +278,7 @@ def test_import_without_bases_implies_a_level_reference(exported_no_bases, origi
     assert np.degrees(Rotation.from_matrix(T_rec[:3, :3].T @ T_imp[:3, :3]).magnitude()) < 5.0
 
 
+@pytest.mark.slow  # the module's recording (hclm-record, about a minute)
 def test_bw_is_invariant_to_a_tilted_map(recorded, original, exported_no_bases, work):
     """A map that is not gravity-aligned (rigid T_map_world with tilt): levelled with the buffer's gravity."""
     T = np.eye(4)
@@ -300,6 +304,7 @@ def test_bw_is_invariant_to_a_tilted_map(recorded, original, exported_no_bases, 
     assert np.abs(d[schema.OBS_STATE] - a[schema.OBS_STATE]).max() > 1e-2
 
 
+@pytest.mark.slow  # the module's recording (hclm-record, about a minute)
 def test_robot_map_swaps_the_robots(exported, original, work):
     root = work / "swapped"
     import_umi(_cfg([exported], root, lowpass_cutoff_hz=None, use_images=False, robot_map=parse_robot_map("1:1,0:2")))
@@ -313,6 +318,7 @@ def test_robot_map_swaps_the_robots(exported, original, work):
     np.testing.assert_allclose(got[schema.OBS_T_WORLD_REF][0].reshape(4, 4)[:3, 3], original[schema.OBS_BASE_POSE_WORLD][0, 7:10], atol=TOL)
 
 
+@pytest.mark.slow  # MP4 encoding and decoding
 def test_export_reads_video_datasets(tmp_path):
     """An MP4 dataset (an import with videos) exports the frames LeRobot decodes from its videos."""
     _umi_buffer(tmp_path / "b.zarr.zip", n_frames=(30, 24), image_hw=(32, 32))
@@ -489,6 +495,7 @@ def test_bad_config_and_paths(tmp_path):
         import_umi(_cfg([tmp_path / "b.zarr.zip"], tmp_path / "out", fps_in_hz=60.0))
 
 
+@pytest.mark.slow  # an import and two dataset loads (about 3 s)
 def test_cli_imports_and_reports_json(tmp_path, capsys):
     _umi_buffer(tmp_path / "b.zarr.zip", n_frames=(30, 31))
     root = tmp_path / "out"
