@@ -13,6 +13,8 @@ one per trial)::
     {prefix}/wbc/internal_force_n     Scalars              ‖f_int‖ [N] while both hold one object
     {prefix}/robot{i}/gripper         Scalars              gripper command (0 open, 1 closed)
 
+Each frame's axes (``TransformAxes3D``) are logged once, static; its ``Transform3D`` at every step.
+
 Open the file with ``rerun FILE.rrd``.
 """
 
@@ -44,6 +46,7 @@ class RerunLogger:
         self._rec = rr.RecordingStream(application_id)
         self._rec.save(self.path)
         self._closed = False
+        self._axes_logged: set[str] = set()
 
     def __enter__(self) -> "RerunLogger":
         return self
@@ -56,9 +59,11 @@ class RerunLogger:
         self._rec.set_time(TIMELINE, duration=float(time_s))
 
     def log_pose(self, entity: str, pos: np.ndarray, quat_wxyz: np.ndarray) -> None:
-        """A frame (pos [m], unit quaternion w, x, y, z) drawn with its axes."""
+        """A frame (pos [m], unit quaternion w, x, y, z) drawn with its axes (logged once per entity, static)."""
         self._rec.log(entity, rr.Transform3D(translation=np.asarray(pos, dtype=float), quaternion=_xyzw(quat_wxyz)))
-        self._rec.log(entity, rr.TransformAxes3D(AXIS_LENGTH_M))
+        if entity not in self._axes_logged:
+            self._rec.log(entity, rr.TransformAxes3D(AXIS_LENGTH_M), static=True)
+            self._axes_logged.add(entity)
 
     def log_points(self, entity: str, points: np.ndarray, colors=None) -> None:
         self._rec.log(entity, rr.Points3D(np.atleast_2d(points), radii=TARGET_RADIUS_M, colors=colors))
