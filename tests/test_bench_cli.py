@@ -82,6 +82,13 @@ def test_bench_rejects_unknown_sections():
     assert proc.returncode == 2 and "nope" in proc.stderr
 
 
+def test_against_an_unknown_revision_fails_before_benching():
+    proc = subprocess.run([*_bench_command(), "--sections", "render", "--against", "no-such-revision-xyz"], cwd=REPO_ROOT,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0 and "no-such-revision-xyz" in proc.stderr
+    assert "render ..." not in proc.stderr
+
+
 def test_bench_help_exits_cleanly():
     proc = subprocess.run([*_bench_command(), "--help"], cwd=REPO_ROOT, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0
