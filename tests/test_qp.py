@@ -13,18 +13,17 @@ from hclm_lerobot.wbc.qp import (
     Bounds,
     Constraint,
     Task,
-    VelocityQP,
     VelocityLimits,
     VelocityQPConfig,
     base_velocity_task,
     build_qp,
     heading_velocity_constraint,
-    polish_active_set,
     posture_task,
     relax_rows,
     row_violation,
     velocity_bounds,
 )
+from hclm_lerobot.wbc.qp_solver import VelocityQP, polish_active_set
 
 CFG = VelocityQPConfig()
 FREE = Bounds(np.full(12, -np.inf), np.full(12, np.inf))
@@ -423,7 +422,7 @@ def test_reused_active_set_gives_the_polished_solution() -> None:
     """Invariant: where the previous solve's active set is reused, the result is the one a cold
     solver (proxsuite + polish) returns for the same problem, bit for bit; a set that does not
     hold (a bound named active that is not) is refused."""
-    from hclm_lerobot.wbc.qp import active_set_solution
+    from hclm_lerobot.wbc.qp_solver import active_set_solution
 
     warm, reused = VelocityQP(CFG), 0
     rng = np.random.default_rng(77)

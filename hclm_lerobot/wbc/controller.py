@@ -56,7 +56,8 @@ from hclm_lerobot.wbc.kinematics import RobotKinematics
 from hclm_lerobot.wbc.locomotion import LocomotionConfig, LocomotionMode, make_locomotion
 from hclm_lerobot.wbc.barriers import Obstacle, keep_out_circle
 from hclm_lerobot.wbc.mpc import KinematicMPC, MPCConfig
-from hclm_lerobot.wbc.qp import VelocityQP, VelocityQPConfig
+from hclm_lerobot.wbc.qp import VelocityQPConfig
+from hclm_lerobot.wbc.qp_solver import VelocityQP
 from hclm_lerobot.wbc.reactive import UNCONTROLLED_BASE_AXES, ReactiveQP
 
 N_ROBOTS = 2
