@@ -17,6 +17,7 @@ from pathlib import Path
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
+import cv2
 import numpy as np
 import pytest
 import scipy.signal
@@ -37,6 +38,7 @@ from hclm_lerobot.datasets.umi import (
     import_umi,
     nominal_gripper_in_base,
     parse_robot_map,
+    write_replay_buffer,
 )
 from hclm_lerobot.datasets.umi import convert
 from hclm_lerobot.errors import ConfigError, DatasetError
@@ -362,6 +364,17 @@ def test_resampling_interpolates_linear_positions_and_slerps_rotations(tmp_path)
     s, a = got[schema.OBS_STATE][:21], got[schema.ACTION][:21]
     np.testing.assert_array_equal(a[:-1], s[1:])
     np.testing.assert_array_equal(a[-1], s[-1])
+
+
+def test_a_zarr_directory_with_raw_frames_imports_too(tmp_path):
+    """UMI also keeps buffers as ``.zarr`` directories; uncompressed frames need no codec."""
+    data = _umi_buffer(tmp_path / "b.zarr.zip", n_frames=(12,))
+    write_replay_buffer(tmp_path / "dataset.zarr", data, [12], {"fps": 20}, codec="raw")
+    import_umi(_cfg([tmp_path / "dataset.zarr"], tmp_path / "out", use_videos=False))
+    got = _columns(tmp_path / "out", "local/umi")
+    assert len(got[schema.OBS_STATE]) == 12  # 20 Hz from the buffer's own fps: every frame
+    expected = np.stack([cv2.resize(f, (CAM, CAM), interpolation=cv2.INTER_LINEAR) for f in data["camera1_rgb"]])
+    np.testing.assert_array_equal(got[schema.IMAGE_KEYS[1]], expected)  # raw frames, resized, PNG: lossless
 
 
 def test_default_import_low_passes_like_the_recorder(tmp_path):
