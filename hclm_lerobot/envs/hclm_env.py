@@ -24,9 +24,10 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from hclm_lerobot.datasets.policy_frame import CAMERA_NAMES, PolicyFrame
+from hclm_lerobot.datasets.policy_frame import CAMERA_NAMES, PolicyFrame, unpack_state
 from hclm_lerobot.datasets.schema import GRIPPER_INDICES, QUAT_SLICES, STATE_DIM
 from hclm_lerobot.errors import SimulationError
+from hclm_lerobot.tasks.target_filter import as_number_array
 
 __all__ = ["HCLMEnv"]
 
@@ -122,7 +123,9 @@ class HCLMEnv(gym.Env):
         Raises:
             ActionError: wrong shape, NaN/inf or a zero quaternion (nothing is applied).
         """
-        targets = self._view.action_to_world(np.asarray(action, dtype=np.float64).reshape(-1))
+        vec = as_number_array(np.asarray(action).reshape(-1), "action", (STATE_DIM,))  # no strings or booleans
+        self.session.target_filter.check(*unpack_state(vec))  # absurd values: ActionError before any frame maths
+        targets = self._view.action_to_world(vec)
         session = self.session
         if not session.outcome.done:
             try:

@@ -36,9 +36,9 @@ import numpy as np
 from lerobot.robots.robot import Robot
 from lerobot.utils.errors import DeviceAlreadyConnectedError, DeviceNotConnectedError
 
-from hclm_lerobot.datasets.policy_frame import CAMERA_NAMES, PolicyFrame
+from hclm_lerobot.datasets.policy_frame import CAMERA_NAMES, PolicyFrame, unpack_state
 from hclm_lerobot.datasets.schema import ACTION_NAMES, STATE_DIM, STATE_NAMES
-from hclm_lerobot.errors import ActionError
+from hclm_lerobot.errors import ActionError, SimulationError
 from hclm_lerobot.tasks import connected
 
 from .config_hclm_dual_sim import HCLMDualSimConfig
@@ -236,6 +236,10 @@ class HCLMDualSim(Robot):
                 f"action keys do not match hclm_dual_sim's {STATE_DIM} names: missing {missing}, unknown {unknown}; "
                 "nothing was applied"
             )
+        not_numbers = [k for k in ACTION_NAMES if isinstance(action[k], (str, bytes, bool, np.bool_))]
+        if not_numbers:  # float() would take "0.3" and True
+            raise ActionError(f"action values {not_numbers} must be numbers, got "
+                              f"{[action[k] for k in not_numbers]}; nothing was applied")
         try:
             vec = np.array([float(action[k]) for k in ACTION_NAMES])
         except (TypeError, ValueError) as exc:
@@ -250,16 +254,23 @@ class HCLMDualSim(Robot):
 
         The applied action has unit quaternions (same sign as given) and grippers clipped to [0, 1].
         Bad input raises :class:`~hclm_lerobot.errors.ActionError` before anything changes; a parked
-        robot (episode over) returns the held targets without stepping.
+        robot (episode over) returns the held targets without stepping. A physics blow-up ends the
+        episode (outcome ``sim_error``) and parks the robot instead of raising.
         """
         self._require_connected()
-        targets = self._view.action_to_world(self.action_vector(action))
+        vec = self.action_vector(action)
+        self._session.target_filter.check(*unpack_state(vec))  # ActionError on absurd values, before any frame maths
+        targets = self._view.action_to_world(vec)
         if self._session.outcome.done:
             applied = self._held if self._held is not None else self._view.world_to_action_keep_sign(*targets)
         else:
-            world = self._session.step(targets.pos, targets.quat, targets.gripper)
-            applied = self._view.world_to_action_keep_sign(world.pos, world.quat, world.gripper)
-            self._held = applied
+            try:
+                world = self._session.step(targets.pos, targets.quat, targets.gripper)
+            except SimulationError:  # the episode blew up: its outcome is "sim_error" and the robot is parked
+                applied = self._held if self._held is not None else self._view.world_to_action_keep_sign(*targets)
+            else:
+                applied = self._view.world_to_action_keep_sign(world.pos, world.quat, world.gripper)
+                self._held = applied
         return {name: float(v) for name, v in zip(ACTION_NAMES, applied, strict=True)}
 
     def expert_action(self) -> dict[str, float]:

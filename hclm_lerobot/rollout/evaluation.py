@@ -417,7 +417,8 @@ def run_trial(session, controller: Controller, seed: int, max_steps: int | None 
         success, reason = False, MAX_STEPS_REASON
     stats = session.controller.stats  # this episode's (reset with the session)
     details = events.as_dict() | {"qp_failures": int(stats["qp_failures"]), "qp_band_released": int(stats["qp_band_released"]),
-                                  "qp_relaxed": int(stats["qp_relaxed"])}
+                                  "qp_relaxed": int(stats["qp_relaxed"]), "mpc_failures": int(stats["mpc_failures"]),
+                                  "target_filter": session.target_filter.summary()}
     return TrialResult(int(seed), success, reason, step, float(session.time_s), time.perf_counter() - start, details)
 
 

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from hclm_lerobot.errors import LockError
 
-__all__ = ["exclusive_writer", "lock_path"]
+__all__ = ["WriterLock", "exclusive_writer", "lock_path"]
 
 
 def lock_path(output: str | Path) -> Path:
@@ -30,34 +30,66 @@ def lock_path(output: str | Path) -> Path:
     return output.parent / f".{output.name}.lock"
 
 
-@contextmanager
-def exclusive_writer(output: str | Path, what: str = "output") -> Iterator[Path]:
-    """Hold the exclusive writer lock of ``output`` for the ``with`` block.
+class WriterLock:
+    """The exclusive writer lock of ``output`` (:meth:`acquire` / :meth:`release`, or ``with``).
 
-    Raises:
-        LockError: another process holds it (names ``output`` and the holder's pid when known), or
-            the lock file cannot be created (names the folder).
+    ``what`` names the output in the error (e.g. ``"--rerun recording"``, ``"dataset"``). The lock
+    is also released when the object is garbage collected or the process ends.
     """
-    path = lock_path(output)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-    except OSError as exc:
-        raise LockError(f"cannot create the lock file {path} for {what} {output}: {exc.strerror}; "
-                        "pick a writable location") from exc
-    try:
+
+    def __init__(self, output: str | Path, what: str = "output") -> None:
+        self.output = Path(output)
+        self.what = what
+        self.path = lock_path(output)
+        self._fd: int | None = None
+
+    def acquire(self) -> "WriterLock":
+        """Take the lock without waiting.
+
+        Raises:
+            LockError: another process holds it (names the output and the holder's pid), or the
+                lock file cannot be created (names the folder).
+        """
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise LockError(f"{self.what} {self.output}: cannot create {self.path} ({exc.strerror}); "
+                            "pick a writable location") from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
-            raise LockError(f"{what} {output} is being written by another process (pid {holder}, lock {path}); "
-                            "wait for it to finish or pick another path") from None
+            os.close(fd)
+            raise LockError(f"{self.what} {self.output} is being written by another process (pid {holder}, lock "
+                            f"{self.path}); wait for it to finish or pick another path") from None
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
-        try:
-            yield path
-        finally:
+        self._fd = fd
+        return self
+
+    def release(self) -> None:
+        fd, self._fd = self._fd, None
+        if fd is not None:
             os.ftruncate(fd, 0)
             fcntl.flock(fd, fcntl.LOCK_UN)
-    finally:
-        os.close(fd)
+            os.close(fd)
+
+    def __enter__(self) -> "WriterLock":
+        return self.acquire()
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+    def __del__(self) -> None:
+        try:
+            self.release()
+        except Exception:  # interpreter shutdown: the kernel drops the lock with the process anyway
+            pass
+
+
+@contextmanager
+def exclusive_writer(output: str | Path, what: str = "output") -> Iterator[Path]:
+    """Hold the exclusive writer lock of ``output`` for the ``with`` block (:class:`WriterLock`)."""
+    with WriterLock(output, what) as lock:
+        yield lock.path

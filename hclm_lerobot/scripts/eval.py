@@ -90,6 +90,7 @@ def main(argv: list[str] | None = None) -> int:
     from hclm_lerobot.rollout.evaluation import make_eval_worker
     from hclm_lerobot.rollout.parallel import ordered_map, worker_count
     from hclm_lerobot.tasks.session import SessionConfig
+    from hclm_lerobot.tasks.target_filter import CLIP_KINDS
 
     if args.rerun is not None and (args.ray_address is not None or (args.jobs or 1) > 1):
         parser.error("--rerun records every trial in this process: use it with --jobs 1 (its default) and no --ray-address")
@@ -186,6 +187,9 @@ def main(argv: list[str] | None = None) -> int:
         "qp_failures": sum((r.events or {}).get("qp_failures", 0) for r in results),
         "qp_band_released": sum((r.events or {}).get("qp_band_released", 0) for r in results),
         "qp_relaxed": sum((r.events or {}).get("qp_relaxed", 0) for r in results),
+        "mpc_failures": sum((r.events or {}).get("mpc_failures", 0) for r in results),
+        # what the target safety filter changed (tasks.target_filter), summed over the trials
+        "target_filter": {k: sum((r.events or {}).get("target_filter", {}).get(k, 0) for r in results) for k in CLIP_KINDS},
         "n_action_steps": controller.n_action_steps if args.policy != EXPERT else None,
         "num_action_samples": controller.config.num_action_samples if args.policy != EXPERT else None,
         "latency_steps": delay,

@@ -26,7 +26,7 @@ The noise has its own generator (seeded by the episode seed), so layouts do not 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
@@ -37,6 +37,7 @@ from hclm_lerobot.sim.camera import FisheyeConfig
 from hclm_lerobot.sim.scene import DualRobotScene, SceneConfig
 from hclm_lerobot.tasks.base import Orientation, Outcome
 from hclm_lerobot.tasks.registry import make_scenario
+from hclm_lerobot.tasks.target_filter import SHOULDER_BODY, TargetFilter, TargetFilterConfig
 from hclm_lerobot.wbc.controller import EETargets, TickInfo, WBCConfig, WholeBodyController, validate_targets
 from hclm_lerobot.wbc.locomotion import LocomotionMode
 
@@ -87,8 +88,12 @@ class SessionConfig:
     demo_noise_tau_s: float = 0.5
     # SceneConfig.native_ccd: MuJoCo's native convex collider (default) or libccd (False), see there.
     native_ccd: bool = True
+    # Bounds on every waypoint before the WBC (tasks.target_filter).
+    target_filter: TargetFilterConfig = field(default_factory=TargetFilterConfig)
 
     def __post_init__(self) -> None:
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise ConfigError(f"--seed {self.seed!r} must be an integer >= 0.")
         if not (np.isfinite(self.demo_noise_m) and 0.0 <= self.demo_noise_m <= 0.1):
             raise ConfigError(f"{self.demo_noise_m=} must be in [0, 0.1] m.")
         if not (np.isfinite(self.demo_noise_tau_s) and self.demo_noise_tau_s > 0):
@@ -126,6 +131,8 @@ class Session:
             native_ccd=cfg.native_ccd,
         )
         self.scene = DualRobotScene(scene_cfg)
+        self.target_filter = TargetFilter(cfg.target_filter)
+        self._shoulder_bodies = [self.scene.model.body(f"{h.name}/{SHOULDER_BODY}").id for h in self.scene.robots]
         wbc = cfg.wbc or WBCConfig()
         from dataclasses import replace
 
@@ -188,6 +195,7 @@ class Session:
         self.outcome = Outcome(False, False, None)
         self.last_gripper = np.zeros(2)
         self.tick_log = []
+        self.target_filter.reset()
         self._demo_noise = np.zeros((2, 3))
         self._demo_noise_rng = np.random.default_rng([self.episode_seed, DEMO_NOISE_STREAM])
         base_pos, base_quat = self.scene.base_pose(0)
@@ -226,13 +234,17 @@ class Session:
     def step(self, pos_world, quat_world, gripper, shared_object: str | None = None) -> EETargets:
         """Apply one waypoint (world frame) for one policy period; returns the applied targets.
 
-        Bad targets raise :class:`~hclm_lerobot.errors.ActionError` before anything changes.
+        The targets pass the safety filter first (:mod:`~hclm_lerobot.tasks.target_filter`: clipped
+        to the workspace and counted in ``target_filter.counts``); bad targets raise
+        :class:`~hclm_lerobot.errors.ActionError` before anything changes.
         ``shared_object`` turns the admittance on while both grippers are closed; by default
         it is inferred from contacts: both grippers closed with both fingers on the same prop.
         """
         if self.controller is None:
             raise ConfigError("call reset() before step()")
-        target = validate_targets(pos_world, quat_world, gripper)  # ActionError before anything moves
+        shoulders = self.scene.data.xpos[self._shoulder_bodies]
+        # ActionError before anything moves
+        target = validate_targets(*self.target_filter.apply(pos_world, quat_world, gripper, shoulders))
         drift = sum((p.offsets(self, self.time_s) for p in self.perturbations if hasattr(p, "offsets")), np.zeros((2, 3)))
         noise = self._next_demo_noise()
         applied = self.controller.set_targets(target.pos + drift + noise, target.quat, target.gripper)
