@@ -51,7 +51,8 @@ def test_bench_json_has_the_contract_keys_and_types(bench_result):
                 "policy_train_step_ms_image"):
         assert isinstance(r[key], dict), key
         assert _is_number(r[key]["median"]) and _is_number(r[key]["p99"]) and r[key]["median"] > 0, key
-    for key in ("sim_realtime_factor", "dataset_frames_per_s", "record_frames_per_s", "policy_train_step_ratio_image"):
+    for key in ("sim_realtime_factor", "dataset_frames_per_s", "record_frames_per_s", "policy_train_step_ratio_image",
+                "wrist_arena_mean_abs_diff"):
         assert _is_number(r[key]) and r[key] > 0, key
     assert r["policy_chunk_ms"]["num_action_samples"] >= 1
     assert r["policy_train_step_ms"]["batch"] == 64 and r["policy_train_step_ms_image"]["batch"] == 64
@@ -75,6 +76,37 @@ def test_speedups_divide_times_and_rates_the_right_way():
     s = speedups(this, other)
     assert s == {"render_ms_per_frame": 7.0, "render_ms_single_camera": 3.5, "sim_realtime_factor": 2.0, "policy_chunk_ms": 2.0}
     assert {name for name, _ in FIGURES} >= set(s)
+
+
+def test_image_comparison_figures_match_their_definitions():
+    """PSNR = 10 log10(255² / MSE): a uniform 16-level offset gives MSE 256, 24.05 dB."""
+    import numpy as np
+
+    from hclm_lerobot.scripts._bench_images import compare
+
+    a = np.zeros((3, 2, 8, 8, 3), dtype=np.uint8)
+    b = a + 16
+    b[0, 0] = 0  # one image identical: its PSNR is infinite, the smallest is the offset ones'
+    out = compare(a, b)
+    mse = 256 * 5 / 6
+    assert out["psnr_db"] == pytest.approx(10 * np.log10(255**2 / mse), abs=0.01)
+    assert out["min_image_psnr_db"] == pytest.approx(24.05, abs=0.01)
+    assert out["mean_abs_diff"] == pytest.approx(16 * 5 / 6, abs=1e-3) and out["max_abs_diff"] == 16 and out["images"] == 6
+
+
+def test_states_render_the_same_in_process_and_through_another_tree(tmp_path):
+    """The --against path: saved states rendered by a subprocess with PYTHONPATH at a tree (here this
+    one) equal the in-process render, so a difference against REV is REV's rendering."""
+    import numpy as np
+
+    from hclm_lerobot.scripts._bench_images import _render_in, compare, record_states
+
+    info = record_states("handover_kitchen", 0, every=2, max_steps=3, path=tmp_path / "s.npz")
+    assert info["frames"] == 2 and info["steps"] == 3
+    here = _render_in(None, tmp_path / "s.npz", "kitchen", tmp_path / "a.npy")
+    there = _render_in(REPO_ROOT, tmp_path / "s.npz", "kitchen", tmp_path / "b.npy")
+    assert here.shape == (2, 2, 128, 128, 3)
+    assert compare(here, there)["max_abs_diff"] <= 1 and np.abs(here.astype(int) - there).mean() < 1e-3
 
 
 def test_bench_rejects_unknown_sections():

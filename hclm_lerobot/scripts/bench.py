@@ -20,6 +20,10 @@ it is a rate:
   :meth:`DualRobotScene.render_wrists` (both cameras in one pass, remap included) divided by the
   number of cameras; ``render_ms_single_camera``, :meth:`DualRobotScene.render_wrist` of one
   camera alone; ``render_third_person_ms``, the 640x360 view of ``hclm-demo``.
+* **images**: ``wrist_arena_mean_abs_diff``, the mean absolute difference [grey levels] between the
+  wrist images of the same states of a legged expert handover rendered in the kitchen and in the
+  warehouse; with ``--against``, ``wrist_images_against`` (PSNR, mean absolute difference) of this
+  tree's images against REV's for the same states (:mod:`hclm_lerobot.scripts._bench_images`).
 * **policy**: ``policy_chunk_ms``, one ``predict_action_chunk`` of the state-only policy (the
   privileged one, ``use_images=False, use_env_state=True``) at the config's default K
   (``num_action_samples``) and DDIM steps; ``policy_chunk_ms_image``, the same for the default
@@ -47,6 +51,7 @@ output.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import os
@@ -74,7 +79,7 @@ ARM_YAW_SWING_RAD = 0.25  # amplitude of the EE target's rotation about world z
 ROBOT_START = ((0.0, 0.0, 0.0), (0.0, 1.5, 0.0))  # (x, y, yaw) per robot
 # Two obstacles beside the robots' paths (in the MPC's and the QP's barrier lists, not in physics).
 OBSTACLES = (((1.2, -0.8), 0.2), ((1.2, 2.3), 0.2))
-SECTIONS = ("wbc", "render", "policy", "train", "dataset", "record", "jobs")
+SECTIONS = ("wbc", "render", "images", "policy", "train", "dataset", "record", "jobs")
 # (figure, True when larger is better); figures both revisions report are compared by --against.
 FIGURES = (
     ("render_ms_per_frame", False), ("render_ms_single_camera", False), ("render_third_person_ms", False),
@@ -89,9 +94,9 @@ FIGURE_FALLBACK = {"render_ms_single_camera": "render_ms_per_frame"}
 def _sizes(quick: bool) -> dict[str, int]:
     if quick:
         return {"render_frames": 10, "third_person_frames": 2, "policy_chunks": 2, "train_steps": 1, "dataset_frames": 10,
-                "record_steps": 4, "jobs_trials": 0, "jobs_steps": 0}
+                "record_steps": 4, "jobs_trials": 0, "jobs_steps": 0, "images_every": 20, "images_max_steps": 40}
     return {"render_frames": 100, "third_person_frames": 10, "policy_chunks": 10, "train_steps": 5, "dataset_frames": 200,
-            "record_steps": 100, "jobs_trials": 4, "jobs_steps": 150}
+            "record_steps": 100, "jobs_trials": 4, "jobs_steps": 150, "images_every": 30, "images_max_steps": 0}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -271,8 +276,9 @@ def _repo_root() -> Path:
     return Path(root.stdout.strip())
 
 
-def bench_revision(rev: str, args: argparse.Namespace) -> dict:
-    """Run REV's own bench (its CLI, the options it knows) from a temporary worktree; its JSON object."""
+@contextlib.contextmanager
+def revision_tree(rev: str):
+    """``(tree, commit)``: ``rev`` checked out in a temporary git worktree, removed afterwards."""
     repo = _repo_root()
     sha = subprocess.run(["git", "rev-parse", "--verify", f"{rev}^{{commit}}"], cwd=repo, capture_output=True, text=True)
     if sha.returncode != 0:
@@ -282,33 +288,40 @@ def bench_revision(rev: str, args: argparse.Namespace) -> dict:
         tree = Path(tmp) / "tree"
         subprocess.run(["git", "worktree", "add", "--detach", str(tree), commit], cwd=repo, check=True, capture_output=True)
         try:
-            env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tree), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)}
-            cmd = [sys.executable, "-m", "hclm_lerobot.scripts.bench"]
-            known = subprocess.run([*cmd, "--help"], cwd=tree, env=env, capture_output=True, text=True).stdout
-            opts = ["--json"] + (["--quick"] if args.quick and "--quick" in known else [])
-            if args.seconds is not None and "--seconds" in known:
-                opts += ["--seconds", str(args.seconds)]
-            if "--sections" in known:
-                opts += ["--sections", args.sections]
-            _log(f"against {rev} ({commit[:10]}): {' '.join(opts)}")
-            proc = subprocess.run([*cmd, *opts], cwd=tree, env=env, stdout=subprocess.PIPE, text=True)
-            if proc.returncode != 0:
-                raise SystemExit(f"hclm-bench --against {rev}: its bench exited with {proc.returncode}")
-            lines = [line for line in proc.stdout.splitlines() if line.strip()]
-            result = json.loads(lines[-1])
+            yield tree, commit
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=repo, capture_output=True)
+
+
+def bench_tree(tree: Path, commit: str, rev: str, args: argparse.Namespace) -> dict:
+    """Run ``tree``'s own bench (its CLI, the options it knows) with this interpreter; its JSON object."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tree), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)}
+    cmd = [sys.executable, "-m", "hclm_lerobot.scripts.bench"]
+    known = subprocess.run([*cmd, "--help"], cwd=tree, env=env, capture_output=True, text=True).stdout
+    opts = ["--json"] + (["--quick"] if args.quick and "--quick" in known else [])
+    if args.seconds is not None and "--seconds" in known:
+        opts += ["--seconds", str(args.seconds)]
+    if "--sections" in known:
+        opts += ["--sections", args.sections]
+    _log(f"against {rev} ({commit[:10]}): {' '.join(opts)}")
+    proc = subprocess.run([*cmd, *opts], cwd=tree, env=env, stdout=subprocess.PIPE, text=True)
+    if proc.returncode != 0:
+        raise SystemExit(f"hclm-bench --against {rev}: its bench exited with {proc.returncode}")
+    lines = [line for line in proc.stdout.splitlines() if line.strip()]
+    result = json.loads(lines[-1])
     result["commit"] = commit
     return result
 
 
 # ----------------------------------------------------------------------------------------- main
-def run_sections(names: list[str], seconds: float, sizes: dict[str, int]) -> dict:
+def run_sections(names: list[str], seconds: float, sizes: dict[str, int], against_tree: Path | None = None) -> dict:
+    from hclm_lerobot.scripts import _bench_images as images
     from hclm_lerobot.scripts import _bench_ml as ml
 
     table: dict[str, Callable[[], dict]] = {
         "wbc": lambda: {**bench_wbc(seconds), **bench_mink()},
         "render": lambda: bench_render(sizes["render_frames"], sizes["third_person_frames"]),
+        "images": lambda: images.bench_images(sizes["images_every"], sizes["images_max_steps"] or None, against_tree),
         "policy": lambda: {**ml.bench_policy(sizes["policy_chunks"], "state_only"), **ml.bench_policy(sizes["policy_chunks"], "image")},
         "train": lambda: _train(ml, sizes["train_steps"]),
         "dataset": lambda: ml.bench_dataset(sizes["dataset_frames"]),
@@ -345,12 +358,17 @@ def main(argv: list[str] | None = None) -> int:
     if unknown or not names:
         parser.error(f"--sections {args.sections!r}: unknown {unknown}; choose from {','.join(SECTIONS)}")
 
-    other = bench_revision(args.against, args) if args.against else None
     import mujoco
     import torch
 
-    t_all = time.perf_counter()
-    result = run_sections(names, seconds, _sizes(args.quick))
+    other = None
+    with contextlib.ExitStack() as stack:
+        tree = None
+        if args.against:
+            tree, commit = stack.enter_context(revision_tree(args.against))
+            other = bench_tree(tree, commit, args.against, args)
+        t_all = time.perf_counter()
+        result = run_sections(names, seconds, _sizes(args.quick), against_tree=tree)
     result.update(
         {
             "cores": os.cpu_count(),
