@@ -93,7 +93,7 @@ FIGURE_FALLBACK = {"render_ms_single_camera": "render_ms_per_frame"}
 
 def _sizes(quick: bool) -> dict[str, int]:
     if quick:
-        return {"render_frames": 10, "third_person_frames": 2, "policy_chunks": 2, "train_steps": 1, "dataset_frames": 10,
+        return {"render_frames": 30, "third_person_frames": 2, "policy_chunks": 2, "train_steps": 1, "dataset_frames": 10,
                 "record_steps": 4, "jobs_trials": 0, "jobs_steps": 0, "images_every": 20, "images_max_steps": 40}
     return {"render_frames": 100, "third_person_frames": 10, "policy_chunks": 10, "train_steps": 5, "dataset_frames": 200,
             "record_steps": 100, "jobs_trials": 4, "jobs_steps": 150, "images_every": 30, "images_max_steps": 0}
