@@ -35,7 +35,7 @@ CLI_FAST = ["--task", "handover_kitchen", "--episodes", str(EPISODES), "--repo-i
 
 
 def _columns(root: Path) -> dict[str, np.ndarray]:
-    ds = LeRobotDataset("local/crash", root=root)
+    ds = LeRobotDataset("local/crash", root=root, video_backend="pyav")
     table = ds.hf_dataset.with_format("numpy")[:]
     return {k: np.asarray(v) for k, v in table.items()}
 
@@ -123,7 +123,7 @@ def test_repair_restores_the_last_commit_after_a_torn_write(tmp_path, reference)
     (root / "meta/info.json").write_text((root / "meta/info.json").read_text()[:40])  # half-written
     (root / "images/observation.images.a/episode-000005").mkdir(parents=True)
     with pytest.raises(Exception):
-        LeRobotDataset("local/crash", root=root)
+        LeRobotDataset("local/crash", root=root, video_backend="pyav")
     report = repair(root)
     assert set(report.deleted) >= {"data/chunk-000/file-999.parquet", "meta/episodes/chunk-000/file-999.parquet", "images/"}
     assert "meta/info.json" in report.restored

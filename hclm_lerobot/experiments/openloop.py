@@ -70,7 +70,7 @@ def open_loop_errors(
     n_samples = cfg.num_action_samples
     repo_id = f"local/{Path(dataset_root).name}"
     delta = resolve_delta_timestamps(cfg, LeRobotDatasetMetadata(repo_id, root=dataset_root))
-    ds = LeRobotDataset(repo_id, root=dataset_root, delta_timestamps=delta)
+    ds = LeRobotDataset(repo_id, root=dataset_root, delta_timestamps=delta, video_backend="pyav")
     rng = np.random.default_rng(seed)
     idx = rng.choice(len(ds), size=min(frames, len(ds)), replace=False)
     generator = torch.Generator().manual_seed(seed)

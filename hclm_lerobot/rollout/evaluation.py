@@ -40,6 +40,7 @@ from hclm_lerobot.datasets.schema import IMAGE_KEYS, OBS_ENV_STATE, OBS_STATE, S
 from hclm_lerobot.errors import ConfigError, SimulationError
 from hclm_lerobot.policies.hclm_diffusion import HCLMDiffusionConfig  # registers hclm_diffusion and its processor steps
 from hclm_lerobot.policies.hclm_diffusion.modeling_hclm_diffusion import HCLMDiffusionPolicy
+from hclm_lerobot.rollout.integrity import check_checkpoint
 from hclm_lerobot.tasks.session import Session, SessionConfig
 
 __all__ = [
@@ -172,6 +173,7 @@ class AsyncChunkPolicy:
         num_action_samples: int | None = None,
     ) -> None:
         self.path = resolve_checkpoint(path)
+        check_checkpoint(self.path)  # CheckpointError naming a missing, truncated or malformed file
         config = PreTrainedConfig.from_pretrained(self.path)
         if not isinstance(config, HCLMDiffusionConfig):
             raise ConfigError(f"{self.path} holds a {config.type!r} policy; hclm-eval runs 'hclm_diffusion' policies.")

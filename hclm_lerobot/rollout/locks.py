@@ -21,7 +21,7 @@ from pathlib import Path
 
 from hclm_lerobot.errors import LockError
 
-__all__ = ["WriterLock", "exclusive_writer", "lock_path"]
+__all__ = ["WriterLock", "claim_output", "exclusive_writer", "lock_path"]
 
 
 def lock_path(output: str | Path) -> Path:
@@ -93,3 +93,25 @@ def exclusive_writer(output: str | Path, what: str = "output") -> Iterator[Path]
     """Hold the exclusive writer lock of ``output`` for the ``with`` block (:class:`WriterLock`)."""
     with WriterLock(output, what) as lock:
         yield lock.path
+
+
+def claim_output(path: str | Path, flag: str) -> WriterLock:
+    """Lock ``path`` for this process and make sure it can be written; the caller releases the lock.
+
+    Raises:
+        LockError: another process writes ``path``, or its folder cannot hold the lock file.
+        ConfigError: ``path`` is a folder or cannot be opened for writing (names ``flag`` and ``path``).
+    """
+    from hclm_lerobot.errors import ConfigError
+
+    path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"{flag} {path} is a folder; give a file path (e.g. {path / 'run.rrd'})")
+    lock = WriterLock(path, flag).acquire()
+    try:
+        with open(path, "ab"):
+            pass
+    except OSError as exc:
+        lock.release()
+        raise ConfigError(f"{flag} {path}: cannot write it ({exc.strerror}); pick a writable path") from None
+    return lock

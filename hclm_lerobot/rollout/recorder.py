@@ -86,6 +86,9 @@ __all__ = [
 # demonstrations without giving a cut-off; this one is ours. Order 2 per pass (4 after filtfilt).
 LOWPASS_CUTOFF_HZ = 4.0
 LOWPASS_ORDER = 2
+# Decoder LeRobot reads videos with: PyAV (torchcodec needs a system FFmpeg; left to LeRobot's
+# default, every open would try to load it and log its loader's tracebacks).
+VIDEO_BACKEND = "pyav"
 TRUNCATED = "truncated"  # EpisodeResult.reason of an episode cut by max_steps (kept, not a failure)
 _POSE_FIELDS = ("x", "y", "z", "qw", "qx", "qy", "qz")
 
@@ -126,7 +129,7 @@ class RecorderConfig:
         if self.until_kept is not None and not 1 <= self.until_kept <= self.episodes:
             raise ConfigError(f"{self.until_kept=} must be in [1, episodes={self.episodes}] (or None).")
         if self.camera_size < 8:
-            raise ConfigError(f"{self.camera_size=} must be >= 8 px.")
+            raise ConfigError(f"--camera-size {self.camera_size} must be >= 8 px.")
         if "/" not in self.repo_id:
             raise ConfigError(f"{self.repo_id=} must look like 'owner/name' (e.g. 'local/handover').")
         if self.seed < 0:
@@ -448,7 +451,8 @@ class Recorder:
             try:
                 if cfg.resume:
                     dataset = LeRobotDataset.resume(cfg.repo_id, root=cfg.root,
-                                                    image_writer_threads=4 if cfg.use_images else 0)
+                                                    image_writer_threads=4 if cfg.use_images else 0,
+                                                    video_backend=VIDEO_BACKEND)
                 else:
                     if Path(cfg.root).exists() and any(Path(cfg.root).iterdir()):  # again, under the lock
                         raise DatasetError(f"--root {cfg.root} was written by another run meanwhile; pick a new "
@@ -461,6 +465,7 @@ class Recorder:
                         robot_type=HCLMDualSim.name,
                         use_videos=cfg.use_videos,
                         image_writer_threads=4 if cfg.use_images else 0,
+                        video_backend=VIDEO_BACKEND,
                     )
                     commit(cfg.root, cfg.as_journal(), [])  # resumable from the start
                 if not self._done():
@@ -477,7 +482,8 @@ class Recorder:
                             commit(cfg.root, cfg.as_journal(), [e._asdict() for e in summary.episodes])
                             if keep:
                                 dataset = LeRobotDataset.resume(cfg.repo_id, root=cfg.root,
-                                                                image_writer_threads=4 if cfg.use_images else 0)
+                                                                image_writer_threads=4 if cfg.use_images else 0,
+                                                                video_backend=VIDEO_BACKEND)
                             bar.update(1)
                             bar.set_postfix(seed=result.seed, kept=sum(e.kept for e in summary.episodes))
                         if self._done():

@@ -39,21 +39,32 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     from hclm_lerobot.errors import HclmError
+    from hclm_lerobot.rollout.locks import claim_output
     from hclm_lerobot.tasks.session import Session, SessionConfig
     from hclm_lerobot.sim.scene import THIRD_PERSON_ANTIALIASED
     from hclm_lerobot.viz.video import VideoWriter, compose_frame
 
+    out_dir = args.output_dir
+    video_path = out_dir / "demo.mp4"
+    rrd_path = out_dir / "demo.rrd"
+    rrd_lock = None
     try:
+        if args.video_every < 1:
+            raise HclmError(f"--video-every must be >= 1, got {args.video_every}")
         config = SessionConfig(task=args.task, orientation=args.orientation, seed=args.seed, locomotion=args.locomotion,
                                wbc=wbc_config(args))
+        try:
+            out_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise HclmError(f"--output-dir {out_dir}: cannot create it ({exc.strerror}); pick a writable folder") from None
+        if not args.no_rerun:
+            rrd_lock = claim_output(rrd_path, "hclm-demo recording")  # one writer per .rrd, writable before the run
+        if not args.no_video:
+            claim_output(video_path, "hclm-demo video").release()
     except HclmError as exc:
         parser.error(str(exc))
     session = Session(config)
     third_quality = THIRD_PERSON_ANTIALIASED if args.antialias else None  # None: SceneConfig.third_person_quality
-    out_dir = args.output_dir
-    out_dir.mkdir(parents=True, exist_ok=True)
-    video_path = out_dir / "demo.mp4"
-    rrd_path = out_dir / "demo.rrd"
     logger = None
     if not args.no_rerun:
         from hclm_lerobot.viz.rerun_log import RerunLogger
@@ -84,6 +95,8 @@ def main(argv: list[str] | None = None) -> int:
             video.close()
         if logger is not None:
             logger.close()
+        if rrd_lock is not None:
+            rrd_lock.release()
     wall = time.perf_counter() - start
     err = np.array(errors)
     ticks = session.tick_log

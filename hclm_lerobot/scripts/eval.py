@@ -85,6 +85,10 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--trials must be >= 1, got {args.trials}")
     if args.max_steps is not None and args.max_steps < 1:
         parser.error(f"--max-steps must be >= 1, got {args.max_steps}")
+    if args.seed < 0:
+        parser.error(f"--seed must be >= 0 (trial k uses seed SEED + k), got {args.seed}")
+    if args.camera_size is not None and args.camera_size < 8:
+        parser.error(f"--camera-size must be >= 8 px, got {args.camera_size}")
 
     from hclm_lerobot.rollout.evaluation import AsyncChunkPolicy, EvalSpec, EvalWorker, ExpertController, eval_trial, latency_steps
     from hclm_lerobot.rollout.evaluation import make_eval_worker
@@ -94,6 +98,14 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.rerun is not None and (args.ray_address is not None or (args.jobs or 1) > 1):
         parser.error("--rerun records every trial in this process: use it with --jobs 1 (its default) and no --ray-address")
+    rerun_lock = None
+    if args.rerun is not None:
+        from hclm_lerobot.rollout.locks import claim_output
+
+        try:
+            rerun_lock = claim_output(args.rerun, "--rerun")  # one writer per .rrd; writable before any trial runs
+        except HclmError as exc:
+            parser.error(str(exc))
 
     try:
         delay = latency_steps(args.latency_ms)
@@ -159,6 +171,8 @@ def main(argv: list[str] | None = None) -> int:
                 worker.close()
                 if logger is not None:
                     logger.close()
+                if rerun_lock is not None:
+                    rerun_lock.release()
         else:
             controller.close()  # each worker loads its own
             for run in ordered_map(eval_trial, seeds, jobs, setup=partial(make_eval_worker, spec), ray_address=args.ray_address):

@@ -84,6 +84,43 @@ def lerobot_train_args(forwarded: list[str], frame: str | None) -> list[str]:
     return args
 
 
+def _written_since(checkpoint: Path | None, t0: float) -> bool:
+    """The checkpoint's weights exist and were written by this run (modified at or after ``t0``)."""
+    weights = None if checkpoint is None else checkpoint / "model.safetensors"
+    return weights is not None and weights.is_file() and weights.stat().st_mtime >= t0 - 1.0
+
+
+def preflight(args: list[str]) -> str | None:
+    """One line naming what would make lerobot-train fail on its inputs, or None.
+
+    The dataset (``--dataset.root``, or ``$HF_LEROBOT_HOME/REPO_ID`` when that folder exists) is
+    checked file by file (:func:`hclm_lerobot.rollout.integrity.check_dataset`); a non-empty
+    ``--output_dir`` without ``--resume=true`` is refused (lerobot-train would refuse it after its
+    start-up, and a previous run's checkpoint must not pass for this one's).
+    """
+    from hclm_lerobot.errors import DatasetError
+    from hclm_lerobot.rollout.integrity import check_dataset
+
+    root = _given("--dataset.root", args)
+    repo_id = _given("--dataset.repo_id", args)
+    if not root and repo_id:
+        from lerobot.utils.constants import HF_LEROBOT_HOME
+
+        local = Path(HF_LEROBOT_HOME) / repo_id
+        root = str(local) if local.exists() else None
+    if root:
+        try:
+            check_dataset(root)
+        except DatasetError as exc:
+            return str(exc)
+    output_dir = _given("--output_dir", args)
+    resume = (_given("--resume", args) or "false").lower() in ("", "true", "1")
+    if output_dir and Path(output_dir).exists() and any(Path(output_dir).iterdir()) and not resume:
+        return (f"--output_dir {output_dir} exists and is not empty; pick a new --output_dir, or pass --resume=true "
+                "to continue its training")
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     ours, forwarded = parser.parse_known_args(sys.argv[1:] if argv is None else argv)
@@ -93,9 +130,13 @@ def main(argv: list[str] | None = None) -> int:
         args = lerobot_train_args(forwarded, ours.frame)
     except ValueError as exc:
         parser.error(str(exc))
+    problem = preflight(args)
+    if problem is not None:
+        parser.error(problem)
     cmd = [sys.executable, "-m", IN_MEMORY_TRAIN_MODULE if ours.in_memory else LEROBOT_TRAIN_MODULE, *args]
     print(f"hclm-train: {shlex.join(cmd)}", file=sys.stderr, flush=True)
     start = time.perf_counter()
+    started_at = time.time()
     # lerobot-train's own stdout goes to our stderr: with --json our stdout holds just the result.
     proc = subprocess.run(cmd, stdout=sys.stderr, check=False)
     output_dir = _given("--output_dir", args)
@@ -103,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     result = {
         "returncode": proc.returncode,
         "output_dir": output_dir,
-        "checkpoint": str(checkpoint) if checkpoint is not None and checkpoint.is_dir() else None,
+        "checkpoint": str(checkpoint) if _written_since(checkpoint, started_at) and proc.returncode == 0 else None,
         "frame": _given("--policy.frame", args) or ("BW" if _given("--policy.type", args) == "hclm_diffusion" else None),
         "wall_s": round(time.perf_counter() - start, 3),
         "lerobot_train_args": args,
