@@ -11,6 +11,7 @@ with ``R = R_w_b``, ``v_local = Rᵀ v_b`` and ``ω_local = Rᵀ ω_b``, so
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -48,7 +49,7 @@ class RobotKinematics:
         q_arm = np.asarray(q_arm, dtype=float)
         if base_pos.shape != (3,) or q_arm.shape != (arx.N_ARM,):
             raise GeometryError(f"need base_pos (3,) and q_arm ({arx.N_ARM},), got {base_pos.shape}, {q_arm.shape}")
-        if not (np.isfinite(base_pos).all() and np.isfinite(q_arm).all()):
+        if not math.isfinite(base_pos.sum() + q_arm.sum()):  # inf − inf and nan sum to nan
             raise GeometryError("kinematics input must be finite")
         quat = check_quat(base_quat)
         self._rot_base = quat_to_matrix(quat)

@@ -222,6 +222,8 @@ class KinematicMPC:
         self._H = ins["h"].reshape(self._n_var, self._n_var)
         self._C = ins["a"].reshape(self._n_var, self._n_in).T
         self._C[: self._n_q_rows] = self._c_q  # constant rows
+        self._heading_rows = self._n_q_rows + 2 * np.arange(self._nb)
+        self._heading_cols = N_U * np.arange(self._nb)
         self._xy_cols = (N_U * np.arange(self._nb)[:, None] + np.arange(2)).reshape(-1)  # v_x, v_y of each block
         self._bound_problem = MPCProblem(self._H, ins["g"], self._C, ins["lba"], ins["uba"], ins["lbx"], ins["ubx"])
         self._u_prev: np.ndarray | None = None  # (N, 12), last returned input trajectory
@@ -355,8 +357,7 @@ class KinematicMPC:
         # heading-frame speed of block b at the linearised yaw of its first stage
         yaw = x_bar[self._block_start, 5]
         cy, sy = np.cos(yaw), np.sin(yaw)
-        rows = nq + 2 * np.arange(nb)
-        cols = N_U * np.arange(nb)
+        rows, cols = self._heading_rows, self._heading_cols
         C[rows, cols], C[rows, cols + 1] = cy, sy
         C[rows + 1, cols], C[rows + 1, cols + 1] = -sy, cy
         v_fwd = cy * v_bar[:, 0] + sy * v_bar[:, 1]
@@ -374,10 +375,10 @@ class KinematicMPC:
             + self._w_diag[:, None, :, None] * coef_diag[:, :, None, :]
         )  # (N, n_slot, nb, 2): the per-input coefficients summed over each block
         C[nb0:, self._xy_cols] = blk.reshape(n * n_slot, 2 * nb)  # the other entries of these rows stay 0
-        with np.errstate(invalid="ignore"):  # inf − inf in inactive slots, replaced below
-            rhs = (1.0 - c.gamma) * h_bar[:-1] - h_bar[1:] + c.barrier_tightening_m2  # (N, n_slot)
-        rhs[:, ~barriers.active] = -_INFINITE_BOUND
-        lo[nb0:] = np.clip(rhs.reshape(-1), -_INFINITE_BOUND, _INFINITE_BOUND)
+        rhs = np.full((n, n_slot), -_INFINITE_BOUND)  # inactive slots: no constraint
+        act = barriers.active
+        rhs[:, act] = (1.0 - c.gamma) * h_bar[:-1, act] - h_bar[1:, act] + c.barrier_tightening_m2  # (N, n_slot)
+        np.minimum(np.maximum(rhs.reshape(-1), -_INFINITE_BOUND), _INFINITE_BOUND, out=lo[nb0:])  # np.clip's values
         hi[nb0:] = _INFINITE_BOUND
 
     # ------------------------------------------------------------------ solve
