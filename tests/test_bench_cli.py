@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from hclm_lerobot.scripts.bench import FIGURES, speedups
+from hclm_lerobot.scripts.bench import FIGURES, markdown_table, speedups
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
@@ -76,6 +76,10 @@ def test_speedups_divide_times_and_rates_the_right_way():
     s = speedups(this, other)
     assert s == {"render_ms_per_frame": 7.0, "render_ms_single_camera": 3.5, "sim_realtime_factor": 2.0, "policy_chunk_ms": 2.0}
     assert {name for name, _ in FIGURES} >= set(s)
+    table = markdown_table({**this, "against": {"rev": "base", "figures": other, "speedup": s}})
+    assert "| `render_ms_single_camera` | 4 | 14 | x3.50 |" in table
+    assert "| `sim_realtime_factor` | 6 | 3 | x2.00 |" in table
+    assert "| `wbc_tick_ms` | 0.5 | – | – |" in table
 
 
 def test_image_comparison_figures_match_their_definitions():
@@ -124,7 +128,7 @@ def test_against_an_unknown_revision_fails_before_benching():
 def test_bench_help_exits_cleanly():
     proc = subprocess.run([*_bench_command(), "--help"], cwd=REPO_ROOT, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0
-    for flag in ("--quick", "--json", "--seconds", "--sections", "--against"):
+    for flag in ("--quick", "--json", "--seconds", "--sections", "--against", "--markdown"):
         assert flag in proc.stdout, flag
 
 

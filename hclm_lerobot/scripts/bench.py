@@ -38,6 +38,12 @@ it is a rate:
 * **jobs**: ``eval_jobs_speedup``, ``hclm-eval --policy expert`` wall time with ``--jobs 1`` over
   ``--jobs 2`` on the same seeds (and whether the outcomes are the same); skipped in ``--quick``.
 
+* **mink**: a comparison with mink's ``solve_ik`` runs only where mink is installed (it is not a
+  dependency); otherwise ``mink.skipped`` says so.
+
+``--markdown FILE`` writes the figures as a Markdown table (median [p99], and REV's figure and the
+speed-up with ``--against``), the form of the README's speed table.
+
 ``--against REV`` runs the same bench of the git revision ``REV`` (checked out in a temporary
 worktree, run with this interpreter and ``PYTHONPATH`` at that tree) in the same run, then this
 tree's, and reports ``against.speedup``: for each figure both revisions report, how many times
@@ -108,8 +114,33 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"comma-separated sections to run (default all: {','.join(SECTIONS)})")
     p.add_argument("--against", default=None, metavar="REV",
                    help="also bench git revision REV (temporary worktree, this interpreter) and report the speed-ups")
+    p.add_argument("--markdown", type=Path, default=None, metavar="FILE", help="also write the figures as a Markdown table")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last stdout line")
     return p
+
+
+def _cell(value) -> str:
+    if isinstance(value, dict) and "median" in value:
+        return f"{value['median']:.3g}" + (f" [{value['p99']:.3g}]" if "p99" in value else "")
+    return "–" if value is None else f"{value:.3g}"
+
+
+def markdown_table(result: dict) -> str:
+    """The figures of ``result`` as Markdown rows (timings: median [p99] ms; rates as they are)."""
+    against = result.get("against")
+    head = "| figure | this tree |" + (f" {against['rev']} | speed-up |" if against else "")
+    rule = "|---|---|" + ("---|---|" if against else "")
+    rows = [head, rule]
+    for name, _ in FIGURES:
+        if name not in result:
+            continue
+        row = f"| `{name}` | {_cell(result[name])} |"
+        if against:
+            other = against["figures"].get(name, against["figures"].get(FIGURE_FALLBACK.get(name, ""), None))
+            speed = against["speedup"].get(name)
+            row += f" {_cell(other)} | {'–' if speed is None else f'x{speed:.2f}'} |"
+        rows.append(row)
+    return "\n".join(rows) + "\n"
 
 
 def _log(msg: str) -> None:
@@ -384,8 +415,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     if other is not None:
         result["against"] = {"rev": args.against, "commit": other.get("commit"), "speedup": speedups(result, other),
-                             "figures": {name: other[name] for name, _ in FIGURES if name in other}}
+                             "figures": {name: other[name] for name in {*dict(FIGURES), *FIGURE_FALLBACK.values()} if name in other}}
         _log(f"speed-up against {args.against}: {result['against']['speedup']}")
+    if args.markdown is not None:
+        args.markdown.parent.mkdir(parents=True, exist_ok=True)
+        args.markdown.write_text(markdown_table(result))
     emit(result, args.json)
     return 0
 
