@@ -52,6 +52,9 @@ PROP_FRICTION = (1.2, 0.02, 0.001)
 FLOOR_RENDER_GRID_M = 1.0
 # Contype/conaffinity of props: touch the floor, furniture, trunks (bit 1) and arms (bit 2).
 PROP_CONTYPE, PROP_CONAFFINITY = 3, 1
+# Floor and furniture are touched by the world (bit 1) and the arms (value 4, sim.robot.ARM_BIT);
+# the tables also by the props (bit 2).
+STATIC_CONAFFINITY, TABLE_CONAFFINITY = 1 | 4, 1 | 2 | 4
 
 
 @dataclass(frozen=True)
@@ -112,15 +115,16 @@ def build_arena(name: str, offscreen_hw: tuple[int, int] = (480, 640)) -> mjcf.R
     root.asset.add("material", name="floor_mat", texture="floor_tex", texrepeat=[10, 10], reflectance=0.0)
     root.asset.add("texture", name="sky", type="skybox", builtin="gradient", rgb1=[0.6, 0.7, 0.8], rgb2=[0.2, 0.25, 0.3], width=64, height=64)
     root.worldbody.add("light", name="sun", pos=[0, 0, 6], dir=[0, 0, -1], directional="true", castshadow="false", diffuse=[0.6, 0.6, 0.6])
-    root.worldbody.add("geom", name="floor", type="plane", size=[12, 12, FLOOR_RENDER_GRID_M], material="floor_mat", friction=[1.0, 0.02, 0.001])
+    root.worldbody.add("geom", name="floor", type="plane", size=[12, 12, FLOOR_RENDER_GRID_M], material="floor_mat", friction=[1.0, 0.02, 0.001],
+                       conaffinity=STATIC_CONAFFINITY)
     for decor_name, pos, half, rgba in spec.decor:
-        root.worldbody.add("geom", name=decor_name, type="box", pos=pos, size=half, rgba=rgba)
+        root.worldbody.add("geom", name=decor_name, type="box", pos=pos, size=half, rgba=rgba, conaffinity=STATIC_CONAFFINITY)
     table_rgba = (0.62, 0.5, 0.36, 1) if name == "kitchen" else (0.55, 0.45, 0.3, 1)
     for table in TASK_TABLES:
         body = root.worldbody.add("body", name=table, pos=[0, 0, 0])
         body.add(
             "geom", name=f"{table}_top", type="cylinder", pos=[0, 0, TABLE_HEIGHT_M / 2],
-            size=[TABLE_RADIUS_M, TABLE_HEIGHT_M / 2], rgba=table_rgba, contype=1, conaffinity=3,
+            size=[TABLE_RADIUS_M, TABLE_HEIGHT_M / 2], rgba=table_rgba, contype=1, conaffinity=TABLE_CONAFFINITY,
         )
     obstacle = root.worldbody.add("body", name=OBSTACLE_BODY, mocap="true", pos=[6.0, -6.0, OBSTACLE_HALF_HEIGHT_M])
     obstacle.add("geom", name=f"{OBSTACLE_BODY}_geom", type="cylinder", size=[0.15, OBSTACLE_HALF_HEIGHT_M], rgba=[0.9, 0.5, 0.1, 1])

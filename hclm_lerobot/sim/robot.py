@@ -7,9 +7,15 @@ geoms, position actuators with feed-forward gravity compensation, a parallel gri
 force-torque sensor and a fisheye camera. The entity has no free joint of its own: the scene
 attaches it with ``arena.add_free_entity`` so several copies can share one world.
 
-Collision bits (contype/conaffinity): floor, furniture and the Go2 use MuJoCo's default 1/1;
-arm links and fingers are 0/2 (they touch only geoms whose contype has bit 2: the props);
-props are 3/1 (they touch floor, furniture, trunks, arms and each other).
+Collision bits (contype/conaffinity; MuJoCo makes a contact when ``contype1 & conaffinity2`` or
+``contype2 & conaffinity1`` is non-zero): bit 1 (value 1) world — floor, furniture, Go2 trunk and
+legs; bit 2 (value 2) props; bit 3 (value 4) arms. Floor, furniture and the Go2 are contype 1 with
+conaffinity ``1 | 4`` (tables ``1 | 2 | 4``); arm links, gripper and fingers are ``ARM_CONTYPE = 4``
+/ ``ARM_CONAFFINITY = 2 | 4``; props are 3/1. So an arm touches the floor, the tables, both Go2s
+(its own legs included), the other robot's arm and the props; contacts inside one arm and between
+an arm and its own trunk (the mount) are excluded (``<exclude>`` pairs), as MuJoCo already does for
+parent and child bodies. ``RobotModelConfig(arm_collisions=False)`` gives the arm contype 0 (props
+only), for comparisons.
 """
 
 from __future__ import annotations
@@ -65,6 +71,10 @@ EE_IN_GRIPPER_X_M = arx.EE_OFFSET_M[0] - arx.GRIPPER_OFFSET_M[0]
 ARM_COLOR = (0.55, 0.57, 0.62, 1.0)
 FINGER_COLOR = (0.15, 0.15, 0.15, 1.0)
 TRUNK_PRIMITIVE_COLOR = (0.2, 0.2, 0.22, 1.0)
+# Collision bits (module docstring).
+WORLD_BIT, PROP_BIT, ARM_BIT = 1, 2, 4
+WORLD_CONAFFINITY = WORLD_BIT | ARM_BIT  # floor, furniture and Go2 geoms: touched by the world and the arms
+ARM_CONTYPE, ARM_CONAFFINITY = ARM_BIT, PROP_BIT | ARM_BIT
 
 
 @dataclass(frozen=True)
@@ -79,6 +89,7 @@ class RobotModelConfig:
     camera_pitch_down_deg: float = 25.0
     camera_pos_m: tuple[float, float, float] = (0.02, 0.0, 0.055)  # in the gripper frame
     finger_friction: float = 1.6
+    arm_collisions: bool = True  # arms touch floor, furniture and robots (False: props only)
 
     def __post_init__(self) -> None:
         if not 10.0 <= self.camera_render_fovy_deg < 170.0:
@@ -128,6 +139,7 @@ class Go2ArxRobot(composer.Entity):
         for geom in root.find_all("geom"):
             if geom.dclass is not None and geom.dclass.dclass in ("collision", "foot"):
                 geom.rgba = TRUNK_PRIMITIVE_COLOR
+                geom.conaffinity = WORLD_CONAFFINITY
         root.sensor.add("gyro", name="imu_gyro", site=IMU_SITE)
         root.sensor.add("accelerometer", name="imu_acc", site=IMU_SITE)
         root.sensor.add("framequat", name="imu_quat", objtype="site", objname=IMU_SITE)
@@ -139,7 +151,8 @@ class Go2ArxRobot(composer.Entity):
         cfg = self.config
         default = root.default.add("default", dclass="arm")
         default.geom.set_attributes(
-            contype=0, conaffinity=2, group=GROUP_ARM, rgba=ARM_COLOR, condim=4, friction=[1.0, 0.02, 0.001]
+            contype=ARM_CONTYPE if cfg.arm_collisions else 0, conaffinity=ARM_CONAFFINITY, group=GROUP_ARM,
+            rgba=ARM_COLOR, condim=4, friction=[1.0, 0.02, 0.001],
         )
         default.joint.set_attributes(
             armature=cfg.arm_armature_kgm2, damping=cfg.arm_damping_nms_per_rad, actuatorgravcomp="true"
@@ -175,6 +188,10 @@ class Go2ArxRobot(composer.Entity):
             )
             parent = body
         self._build_gripper(root, parent)
+        arm_bodies = [arx.BASE_LINK, *(j.child for j in joints), arx.GRIPPER_BODY, "finger_left_link", "finger_right_link"]
+        for i, first in enumerate(arm_bodies):  # no contacts inside the arm, nor with its own trunk
+            for second in (*arm_bodies[i + 1:], TRUNK_BODY):
+                root.contact.add("exclude", body1=first, body2=second)
 
     def _build_gripper(self, root: mjcf.RootElement, link6) -> None:
         cfg = self.config

@@ -107,23 +107,28 @@ class Scenario(ABC):
 
 
 def robot_collision(scene: DualRobotScene) -> bool:
-    """A trunk touching a table or the other robot, or a leg pressing on one (arms excluded)."""
+    """A trunk touching furniture or the other robot, or a leg, arm or gripper pressing on one.
+
+    Furniture: the tables and the arena's fixed decor (world-body geoms but the floor). A trunk
+    contact counts at once; a leg's, an arm's or a gripper's when its normal force exceeds
+    ``COLLISION_FORCE_N`` (a leg brushing a table, or two grippers meeting on a handed-over prop,
+    is not one). Arms touch these since ``sim.robot``'s collision bits include them.
+    """
     m, d = scene.model, scene.data
-    tables = {m.geom(f"{t}_top").id for t in arena_lib.TASK_TABLES}
+    furniture = {m.geom(f"{t}_top").id for t in arena_lib.TASK_TABLES}
+    furniture |= {g for g in range(m.ngeom) if m.geom_bodyid[g] == 0 and m.geom(g).name != "floor" and m.geom_contype[g]}
     import mujoco
 
     body_robot = {int(b): i for i, h in enumerate(scene.robots) for b in h.body_ids}
     trunks = {h.trunk_body for h in scene.robots}
-    arm_geom_group = 1  # arm and gripper primitives render in group 1
     force = np.zeros(6)
     for k in range(d.ncon):
         c = d.contact[k]
         g1, g2 = int(c.geom1), int(c.geom2)
         r1 = body_robot.get(int(m.geom_bodyid[g1]))
         r2 = body_robot.get(int(m.geom_bodyid[g2]))
-        legs1 = r1 is not None and m.geom_group[g1] != arm_geom_group
-        legs2 = r2 is not None and m.geom_group[g2] != arm_geom_group
-        hit = (legs1 and g2 in tables) or (legs2 and g1 in tables) or (legs1 and legs2 and r1 != r2)
+        hit = (r1 is not None and g2 in furniture) or (r2 is not None and g1 in furniture) or (
+            r1 is not None and r2 is not None and r1 != r2)
         if not hit:
             continue
         if int(m.geom_bodyid[g1]) in trunks or int(m.geom_bodyid[g2]) in trunks:
