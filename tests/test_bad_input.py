@@ -222,6 +222,15 @@ def test_send_action_quaternion_times_1e300_is_an_action_error(robot):
         robot.send_action(action)
 
 
+def test_a_target_under_the_floor_is_clipped_and_counted(robot):
+    action = _action(robot)
+    action["robot1.ee.z"] = -0.5  # 0.5 m under T_ref: under the floor
+    before = robot.extras().target_filter["height_clipped"]
+    applied = robot.send_action(action)
+    assert robot.extras().target_filter["height_clipped"] == before + 1
+    assert applied["robot1.ee.z"] > -0.5  # the applied target is the clipped one
+
+
 def test_send_action_parks_a_blown_up_episode(robot):
     action = _action(robot)
     robot.session.scene.data.qvel[:] = 1e12  # the physics diverges within the period

@@ -8,7 +8,8 @@ keys to ``observation.state`` / ``observation.environment_state`` / ``observatio
     pixels             {robot1_wrist, robot2_wrist}: (h, w, 3) uint8   (only with use_images)
 
 Action: ``Box(16)``, the same layout (absolute EE targets + gripper commands), one 50 ms policy
-period per ``step``. Reward 1 on success, else 0. ``info["is_success"]`` every step; on the last
+period per ``step``. Reward 1 on success, else 0. ``info["is_success"]`` and ``info["target_filter"]``
+(the safety filter's clip counts this episode, :mod:`hclm_lerobot.tasks.target_filter`) every step; on the last
 step of an episode also ``info["final_info"] = {"is_success", "failure_reason"}``. The episode
 terminates when the task succeeds or fails (fall, drop, collision, timeout, sim error) and is
 truncated after ``episode_length`` steps. ``qp_fallback`` is the whole-body controller's
@@ -137,7 +138,8 @@ class HCLMEnv(gym.Env):
         terminated = bool(outcome.done)
         truncated = not terminated and self._steps >= self._max_episode_steps
         success = bool(outcome.done and outcome.success)
-        info: dict[str, Any] = {"is_success": success}
+        # what the target safety filter changed in this episode so far (tasks.target_filter)
+        info: dict[str, Any] = {"is_success": success, "target_filter": session.target_filter.summary()}
         if terminated or truncated:
             info["final_info"] = {"is_success": success, "failure_reason": outcome.reason or ("truncated" if truncated else "")}
         obs = self._observation(session.observe())

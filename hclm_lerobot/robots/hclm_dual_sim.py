@@ -63,6 +63,7 @@ class RobotExtras(NamedTuple):
     time_s: float  # simulated time since the episode start [s]
     episode_index: int
     episode_seed: int
+    target_filter: dict | None = None  # the target safety filter's clip counts this episode (tasks.target_filter)
 
 
 def connected_robot(robot_id: str | None = None) -> "HCLMDualSim":
@@ -218,6 +219,7 @@ class HCLMDualSim(Robot):
             time_s=float(session.time_s),
             episode_index=self._episode_index,
             episode_seed=int(session.episode_seed),
+            target_filter=session.target_filter.summary(),
         )
 
     # -- actions --------------------------------------------------------------------------------
