@@ -111,6 +111,10 @@ class InMemoryDataset(torch.utils.data.Dataset):
         }
         self._delta = {k: np.asarray(v, dtype=np.int64) for k, v in (reader.delta_indices or {}).items()}
         self._delta = {k: v for k, v in self._delta.items() if k not in meta.camera_keys or k in cameras}
+        groups: dict[tuple[int, ...], list[str]] = {}
+        for key, deltas in self._delta.items():
+            groups.setdefault(tuple(deltas.tolist()), []).append(key)
+        self._delta_groups = [(np.asarray(d, dtype=np.int64), keys) for d, keys in groups.items()]
         self._tasks = [str(name) for name in meta.tasks.index]
         self._video_keys = set(meta.video_keys)
         self._frames: dict[str, torch.Tensor] = {}
@@ -172,12 +176,13 @@ class InMemoryDataset(torch.utils.data.Dataset):
         for key, frames in self._frames.items():
             if key not in self._delta:
                 item[key] = self._serve(key, frames[idx])
-        for key, deltas in self._delta.items():
+        for deltas, keys in self._delta_groups:  # keys sharing their delta indices share rows and padding
             wanted = abs_idx + deltas
-            rows = self._rel_of_abs[np.clip(wanted, start, end - 1)]
-            value = self._frames[key][rows] if key in self._frames else self._columns[key][rows]
-            item[key] = self._serve(key, value) if key in self._frames else value
-            item[f"{key}_is_pad"] = torch.as_tensor((wanted < start) | (wanted >= end))
+            rows = torch.from_numpy(self._rel_of_abs[np.clip(wanted, start, end - 1)])
+            pad = torch.from_numpy((wanted < start) | (wanted >= end))
+            for key in keys:
+                item[key] = self._serve(key, self._frames[key][rows]) if key in self._frames else self._columns[key][rows]
+                item[f"{key}_is_pad"] = pad.clone()
         item["task"] = self._tasks[int(item["task_index"])]
         return item
 
