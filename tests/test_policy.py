@@ -587,7 +587,7 @@ def test_ema_policy_samples_with_the_average_and_keeps_it_through_save_and_load(
 
 
 def test_checkpoint_without_an_average_samples_with_its_trained_weights(meta, batch, tmp_path):
-    """A checkpoint saved without EMA (use_ema=False, or from before EMA existed) loaded with the
+    """A checkpoint saved without an average (use_ema=False) loaded with the
     default use_ema=True: the average was never updated, so the trained weights act."""
     assert HCLMDiffusionConfig(device="cpu").use_ema
     cfg, policy, pre, post = _policy_and_processors(meta, use_images=False, use_env_state=True, use_ema=False)

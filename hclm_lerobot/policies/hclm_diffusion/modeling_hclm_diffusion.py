@@ -179,8 +179,8 @@ class HCLMDiffusionModel(DiffusionModel):
             raise ConfigError(
                 "relative actions need the dataset's position statistics: build the policy with "
                 "dataset_stats (make_policy does) or load a checkpoint that saved them (a checkpoint "
-                "trained before relative actions existed needs relative_actions=false and "
-                "object_relative_features=false in its config.json)."
+                "trained without them needs relative_actions=false and object_relative_features=false "
+                "in its config.json)."
             )
 
     def _now(self, state_n: Tensor) -> Tensor:
