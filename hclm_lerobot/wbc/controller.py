@@ -53,7 +53,7 @@ from hclm_lerobot.sim import arx5_params as arx
 from hclm_lerobot.sim.scene import DualRobotScene
 from hclm_lerobot.wbc.admittance import AdmittanceConfig, CooperativeAdmittance, gravity_compensated_wrench
 from hclm_lerobot.wbc.kinematics import RobotKinematics
-from hclm_lerobot.wbc.locomotion import LocomotionConfig, LocomotionMode, make_locomotion
+from hclm_lerobot.wbc.locomotion import LocomotionConfig, LocomotionMode, make_locomotions
 from hclm_lerobot.wbc.barriers import Obstacle, keep_out_circle
 from hclm_lerobot.wbc.mpc import KinematicMPC, MPCConfig
 from hclm_lerobot.wbc.qp import VelocityQPConfig
@@ -253,7 +253,7 @@ class WholeBodyController:
         self.mpc = [KinematicMPC(self._barrier_cfg) for _ in range(N_ROBOTS)]
         self.admittance = CooperativeAdmittance(cfg.admittance)
         scene.clear_substep_callbacks()
-        self.locomotion = [make_locomotion(scene, i, cfg.locomotion) for i in range(N_ROBOTS)]
+        self.locomotion = make_locomotions(scene, range(N_ROBOTS), cfg.locomotion)
         self._servo_lag_s = np.array([j.kv_nms_per_rad / j.kp_nm_per_rad for j in arx.ARM_JOINTS])
         self._q_nom = np.asarray(cfg.q_nominal_rad)
         self.obstacles: list[Obstacle] = []

@@ -12,6 +12,7 @@ slewed per policy tick and trimmed by an integral loop on the low-passed measure
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -106,18 +107,13 @@ class LeggedPolicyLocomotion:
         h = self.handles
         self._qpos = h.leg_qpos[self._policy_to_mjcf]
         self._dof = h.leg_dof[self._policy_to_mjcf]
-        # The 1 kHz PD loop runs in MJCF joint order, on slices where the legs' entries are
-        # contiguous (they are in the generated scene): element by element the same arithmetic.
-        self._pd_qpos, self._pd_dof, self._pd_act = (_as_slice(ix) for ix in (h.leg_qpos, h.leg_dof, h.leg_actuators))
-        self._pd_limit = np.asarray(h.leg_torque_limit, dtype=float)
-        self._pd_neg_limit = -self._pd_limit
-        self._pd_buf = np.empty(12)
         self._slew = np.array(self.config.command_slew)
         self._trim_gain = np.array(self.config.trim_gain)
         self._trim_limit = np.array(self.config.trim_limit)
-        self._pd_buf2 = np.empty(12)
         alpha_tau = self.config.torque_lowpass_tau_s
-        self._alpha = 1.0 if alpha_tau <= 0 else physics_dt / (alpha_tau + physics_dt)
+        alpha = 1.0 if alpha_tau <= 0 else physics_dt / (alpha_tau + physics_dt)
+        self._pd = LegPD(scene, h.leg_qpos, h.leg_dof, h.leg_actuators, h.leg_torque_limit,
+                         self.config.kp_nm_per_rad, self.config.kd_nms_per_rad, alpha)
         self.reset()
 
     def reset(self) -> None:
@@ -127,9 +123,8 @@ class LeggedPolicyLocomotion:
         self._trim = np.zeros(3)
         self._last_action = np.zeros(12)
         self._targets = DEFAULT_POSE.copy()  # joint targets, policy order
-        self._pd_targets = np.empty(12)  # the same, MJCF order
-        self._pd_targets[self._policy_to_mjcf] = self._targets
-        self._applied = np.zeros(12)  # low-passed torques, MJCF order
+        self._pd.targets[self._policy_to_mjcf] = self._targets  # in place: the arrays may be a group's
+        self._pd.applied[:] = 0.0
         self._count = 0
 
     @property
@@ -169,22 +164,77 @@ class LeggedPolicyLocomotion:
         )
         self._last_action = np.clip(self.network(obs), -OBS_CLIP, OBS_CLIP)
         self._targets = DEFAULT_POSE + self._last_action * ACTION_SCALE
-        self._pd_targets[self._policy_to_mjcf] = self._targets
+        self._pd.targets[self._policy_to_mjcf] = self._targets
 
-    def substep(self) -> None:
+    def advance(self) -> None:
+        """The policy's part of a physics step: a policy tick every ``policy_dt_s``."""
         if self._count % self._steps_per_policy == 0:
             self._policy_tick()
         self._count += 1
-        # τ = clip(k_p (q* − q) − k_d q̇, ±τ_max);  τ_applied += α (τ − τ_applied)   (MJCF order)
-        d, cfg = self.scene.data, self.config
-        torque, tmp = self._pd_buf, self._pd_buf2
-        np.subtract(self._pd_targets, d.qpos[self._pd_qpos], out=torque)
-        torque *= cfg.kp_nm_per_rad
-        np.multiply(d.qvel[self._pd_dof], cfg.kd_nms_per_rad, out=tmp)
+
+    def substep(self) -> None:
+        self.advance()
+        self._pd.step()
+
+
+class LegPD:
+    """The 1 kHz joint PD of legs, in MJCF joint order, with a first-order low-pass on the torque::
+
+        τ = clip(k_p (q* − q) − k_d q̇, ±τ_max),    τ_applied ← τ_applied + α (τ − τ_applied)
+
+    over the joints at ``qpos`` / ``dof`` / ``act`` (indices into ``qpos``, ``qvel``, ``ctrl``;
+    slices where contiguous). ``targets`` (q*) and ``applied`` are updated in place.
+    """
+
+    def __init__(self, scene: DualRobotScene, qpos, dof, act, torque_limit, kp: float, kd: float, alpha: float) -> None:
+        self.scene = scene
+        self._qpos, self._dof, self._act = _as_slice(qpos), _as_slice(dof), _as_slice(act)
+        self._limit = np.asarray(torque_limit, dtype=float)
+        self._neg_limit = -self._limit
+        n = self._limit.size
+        self.targets = np.zeros(n)
+        self.applied = np.zeros(n)
+        self._buf, self._buf2 = np.empty(n), np.empty(n)
+        self._kp, self._kd, self._alpha = kp, kd, alpha
+
+    def step(self) -> None:
+        d = self.scene.data
+        torque, tmp = self._buf, self._buf2
+        np.subtract(self.targets, d.qpos[self._qpos], out=torque)
+        torque *= self._kp
+        np.multiply(d.qvel[self._dof], self._kd, out=tmp)
         torque -= tmp
-        np.maximum(torque, self._pd_neg_limit, out=torque)  # np.clip's values, at less cost
-        np.minimum(torque, self._pd_limit, out=torque)
-        np.subtract(torque, self._applied, out=tmp)
+        np.maximum(torque, self._neg_limit, out=torque)  # np.clip's values, at less cost
+        np.minimum(torque, self._limit, out=torque)
+        np.subtract(torque, self.applied, out=tmp)
         tmp *= self._alpha
-        self._applied += tmp
-        d.ctrl[self._pd_act] = self._applied
+        self.applied += tmp
+        d.ctrl[self._act] = self.applied
+
+
+class LeggedGroup:
+    """Several robots' :class:`LeggedPolicyLocomotion` as one substep callback: their policy ticks,
+    then one :class:`LegPD` over all their legs (each robot's PD reads the state before the physics
+    step and writes only its own actuators, so the order within the step does not matter)."""
+
+    def __init__(self, locos: Sequence[LeggedPolicyLocomotion]) -> None:
+        gains = {(lo._pd._kp, lo._pd._kd, lo._pd._alpha) for lo in locos}
+        if len(gains) != 1:
+            raise ConfigError(f"a LeggedGroup needs the same PD gains and low-pass for every robot, got {gains}")
+        first = locos[0]
+        self._locos = tuple(locos)
+        h = [lo.handles for lo in locos]
+        self._pd = LegPD(first.scene, np.concatenate([x.leg_qpos for x in h]), np.concatenate([x.leg_dof for x in h]),
+                         np.concatenate([x.leg_actuators for x in h]), np.concatenate([x.leg_torque_limit for x in h]),
+                         first._pd._kp, first._pd._kd, first._pd._alpha)
+        start = 0
+        for lo in locos:  # each robot's targets and torques become views of the group's arrays
+            part = slice(start, start + lo._pd.targets.size)
+            self._pd.targets[part], self._pd.applied[part] = lo._pd.targets, lo._pd.applied
+            lo._pd.targets, lo._pd.applied = self._pd.targets[part], self._pd.applied[part]
+            start = part.stop
+
+    def substep(self) -> None:
+        for loco in self._locos:
+            loco.advance()
+        self._pd.step()
