@@ -119,10 +119,14 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _num(x: float) -> str:
+    return f"{x:.0f}" if abs(x) >= 100 else f"{x:.3g}"
+
+
 def _cell(value) -> str:
     if isinstance(value, dict) and "median" in value:
-        return f"{value['median']:.3g}" + (f" [{value['p99']:.3g}]" if "p99" in value else "")
-    return "–" if value is None else f"{value:.3g}"
+        return _num(value["median"]) + (f" [{_num(value['p99'])}]" if "p99" in value else "")
+    return "–" if value is None else _num(value)
 
 
 def markdown_table(result: dict) -> str:
