@@ -15,7 +15,6 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
-import scipy.signal
 
 from hclm_lerobot.errors import ConfigError, GeometryError
 from hclm_lerobot.geometry.se3 import check_quat, quat_normalize, quat_sign_continuous
@@ -51,6 +50,8 @@ class LowPassConfig:
     @cached_property
     def sos(self) -> np.ndarray:
         """Second-order sections (n_sections, 6) of the single-pass Butterworth filter."""
+        import scipy.signal  # deferred: the import costs seconds at every CLI start
+
         sos = scipy.signal.butter(self.order, self.cutoff_hz, btype="low", fs=self.sample_rate_hz, output="sos")
         sos.flags.writeable = False
         return sos
@@ -80,6 +81,8 @@ def lowpass_trajectory(x, cfg: LowPassConfig) -> np.ndarray:
     n = a.shape[0]
     if n == 1:
         return a.copy()
+    import scipy.signal
+
     return scipy.signal.sosfiltfilt(np.array(cfg.sos), a, axis=0, padtype="odd", padlen=min(cfg.padlen, n - 1))
 
 
