@@ -66,6 +66,28 @@ def _start(args: list[str]) -> subprocess.Popen:
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
+def _last_json(out: str, err: str) -> dict:
+    lines = [line for line in out.splitlines() if line.startswith("{")]
+    assert lines, f"no JSON line on stdout: {out[-1000:]!r}; stderr: {err[-3000:]}"
+    return json.loads(lines[-1])
+
+
+def _children(pid: int) -> set[int]:
+    kids = set()
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            kids.add(int(stat.parent.name))
+    return kids
+
+
+def _alive(pids: set[int]) -> set[int]:
+    return {p for p in pids if Path(f"/proc/{p}").exists() and "Z" not in Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1][:3]}
+
+
 def _assert_matches(root: Path, ref_cols: dict[str, np.ndarray], n: int) -> None:
     cols = _columns(root)
     assert int(cols["episode_index"].max()) + 1 == n
@@ -87,16 +109,23 @@ def test_signals_at_random_moments_lose_no_finished_episode(tmp_path, reference)
             break
         wait_for = before + 1
         delay_s = float(rng.uniform(0.0, 2.0))  # an episode takes ~1-2 s here: in the simulation or in the write
-        proc = _start(["--root", str(root), *(["--resume", "--jobs", "1"] if i > 0 else CLI_FAST)])
+        jobs = "2" if i == 1 else "1"  # one SIGKILL hits a run with two worker processes
+        proc = _start(["--root", str(root), *(["--resume", "--jobs", jobs, "--json"] if i > 0 else CLI_FAST)])
         deadline = time.monotonic() + 240
         while _committed(root) < wait_for and proc.poll() is None and time.monotonic() < deadline:
             time.sleep(0.05)
         time.sleep(delay_s)
+        workers = _children(proc.pid) if jobs == "2" else set()
         proc.send_signal(sig)
-        out, err = proc.communicate(timeout=120)
+        out, err = proc.communicate(timeout=180)
+        if workers:  # the workers of a killed run end too (they would block forever, ~1.4 GB each)
+            deadline = time.monotonic() + 30
+            while _alive(workers) and time.monotonic() < deadline:
+                time.sleep(0.2)
+            assert not _alive(workers)
         if sig == signal.SIGTERM and proc.returncode != 0:
             assert proc.returncode == 130, err[-2000:]
-            assert json.loads(out.strip().splitlines()[-1])["interrupted"] is True
+            assert _last_json(out, err)["interrupted"] is True
         n = _committed(root)
         assert n >= wait_for, err[-2000:]
         report = repair(root)  # what --resume does first; a no-op unless the kill hit a write
@@ -105,7 +134,7 @@ def test_signals_at_random_moments_lose_no_finished_episode(tmp_path, reference)
     proc = _start(["--root", str(root), "--resume", "--jobs", "1", "--json"])
     out, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, err[-2000:]
-    summary = json.loads(out.strip().splitlines()[-1])
+    summary = _last_json(out, err)
     assert summary["episodes_recorded"] == EPISODES and summary["seeds"] == list(range(EPISODES))
     _assert_matches(root, ref_cols, EPISODES)
     print("faults (signal, after_episodes, delay_s, committed, repaired):", log)

@@ -23,6 +23,8 @@ from __future__ import annotations
 import itertools
 import multiprocessing
 import os
+import threading
+import time
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
@@ -66,8 +68,21 @@ def _close(state: Any) -> None:
         close()
 
 
+def _exit_with_parent(poll_s: float = 1.0) -> None:
+    """End this worker once its parent is gone (a SIGKILLed run would leave it blocked forever)."""
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(poll_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
 def _init_worker(setup: Callable[[], Any], threads: int) -> None:
     global _STATE
+    _exit_with_parent()
     try:
         import torch
 
