@@ -30,13 +30,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import signal
 import sys
-import threading
 import time
 from collections import Counter
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
@@ -63,6 +60,7 @@ from hclm_lerobot.datasets.schema import (
 from hclm_lerobot.errors import ConfigError, DatasetError, SimulationError
 from hclm_lerobot.geometry import CanonicalFrame, LowPassConfig, lowpass_pose_trajectory, quat_sign_continuous
 from hclm_lerobot.robots import HCLMDualSim, HCLMDualSimConfig
+from hclm_lerobot.rollout.interrupts import deferred_interrupt, sigterm_as_interrupt
 from hclm_lerobot.rollout.journal import commit, load_journal, repair
 from hclm_lerobot.rollout.locks import exclusive_writer
 from hclm_lerobot.rollout.parallel import ordered_map, worker_count
@@ -322,47 +320,6 @@ def dataset_features(cfg: RecorderConfig, env_props: tuple[str, ...]) -> dict[st
     return features
 
 
-_INTERRUPT_SIGNALS = (signal.SIGINT, signal.SIGTERM)
-
-
-def _raise_interrupt(signum: int, _frame) -> None:
-    raise KeyboardInterrupt(signal.Signals(signum).name)
-
-
-@contextmanager
-def _sigterm_as_interrupt() -> Iterator[None]:
-    """SIGTERM raises KeyboardInterrupt (handled like Ctrl+C) inside the block; main thread only."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
-@contextmanager
-def _deferred_interrupt() -> Iterator[None]:
-    """Hold back Ctrl+C (SIGINT) and SIGTERM while an episode is written; re-raise right after.
-
-    A KeyboardInterrupt inside ``save_episode`` or the commit would leave a half-written episode
-    behind; deferred, it lands between episodes. Outside the main thread this is a no-op.
-    """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    received: list[int] = []
-    previous = {s: signal.signal(s, lambda signum, _frame: received.append(signum)) for s in _INTERRUPT_SIGNALS}
-    try:
-        yield
-    finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
-    if received:
-        raise KeyboardInterrupt(signal.Signals(received[0]).name)
-
-
 def _record_episode(robot, teleop, max_steps: int | None, on_step: Callable[[int], None]) -> tuple[EpisodeBuffer, EpisodeResult]:
     """Expert -> robot until the episode ends (or ``max_steps``); frame k = (obs k, action applied from k)."""
     buf = EpisodeBuffer()
@@ -433,7 +390,7 @@ class Recorder:
         lowpass = cfg.lowpass(fps)
         scenario = make_scenario(cfg.task)
         start = time.perf_counter()
-        with exclusive_writer(cfg.root, "dataset"), _sigterm_as_interrupt():
+        with exclusive_writer(cfg.root, "dataset"), sigterm_as_interrupt():
             if cfg.resume:
                 report = repair(cfg.root)
                 summary.repaired = report.deleted + report.restored
@@ -471,7 +428,7 @@ class Recorder:
                 if not self._done():
                     for buf, result in episodes:
                         keep = len(buf) > 0 and (result.success or result.reason == TRUNCATED or cfg.keep_failures)
-                        with _deferred_interrupt():
+                        with deferred_interrupt():
                             if keep:
                                 for frame in buf.frames(scenario.name, lowpass):
                                     dataset.add_frame(frame)
