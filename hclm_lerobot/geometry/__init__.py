@@ -31,10 +31,7 @@ from hclm_lerobot.geometry.se3 import (
     check_quat,
     check_rotation_matrix,
     check_transform,
-    invert_transform,
-    matrix_to_pose,
     matrix_to_quat,
-    pose_to_matrix,
     quat_conj,
     quat_error_rotvec,
     quat_from_axis_angle,
@@ -49,10 +46,10 @@ from hclm_lerobot.geometry.se3 import (
     quat_to_rotvec,
     quat_to_rpy,
     rpy_to_quat,
-    skew,
     slerp,
     yaw_of_quat,
 )
+from hclm_lerobot.geometry.transform import invert_transform, matrix_to_pose, pose_to_matrix, skew
 
 __all__ = [
     # se3

@@ -26,13 +26,12 @@ from hclm_lerobot.geometry.se3 import (
     as_finite_array,
     check_quat,
     check_transform,
-    invert_transform,
     matrix_to_quat,
-    pose_to_matrix,
     quat_conj,
     quat_mul,
     quat_sign_continuous,
 )
+from hclm_lerobot.geometry.transform import invert_transform, pose_to_matrix
 
 __all__ = ["Frame", "CanonicalFrame", "frame_transform"]
 

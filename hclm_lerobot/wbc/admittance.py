@@ -30,7 +30,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hclm_lerobot.errors import ConfigError, GeometryError
-from hclm_lerobot.geometry.se3 import as_finite_array, check_rotation_matrix, skew
+from hclm_lerobot.geometry.se3 import as_finite_array, check_rotation_matrix
+from hclm_lerobot.geometry.transform import skew
 
 __all__ = [
     "WRENCH_DIM",
