@@ -17,6 +17,7 @@ Example:
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from pathlib import Path
 
@@ -114,11 +115,26 @@ def _resumed_config(parser, args, config_cls):
     return config_cls.from_journal(args.root, push_to_hub=args.push_to_hub, **overrides)
 
 
+def _ignore_interrupts() -> None:
+    """Once the recording has ended, a late Ctrl+C or SIGTERM no longer cuts the summary short."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
+
+
+def _sigterm_as_ctrl_c(signum: int, _frame) -> None:
+    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
 def _run(recorder, args) -> int:
+    # SIGTERM is Ctrl+C for the whole run (the recorder's writes defer both); once the recording has
+    # ended, both are ignored until exit, so a late signal does not cut the summary short.
+    signal.signal(signal.SIGTERM, _sigterm_as_ctrl_c)
     code = 0
     try:
         recorder.run(progress=True, jobs=args.jobs, ray_address=args.ray_address)
+        _ignore_interrupts()
     except KeyboardInterrupt:
+        _ignore_interrupts()
         print("hclm-record: interrupted; every finished episode is saved (continue with --resume)", file=sys.stderr)
         code = INTERRUPTED_EXIT_CODE
     except HclmError as exc:
