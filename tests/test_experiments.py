@@ -165,7 +165,7 @@ def test_openloop_compares_every_unpadded_action_once(table1_quick):
     lengths = [int(t - f) for f, t in zip(meta.episodes["dataset_from_index"], meta.episodes["dataset_to_index"], strict=True)]
     t_a = json.loads((ckpt / "config.json").read_text())["n_action_steps"]
     expected = 2 * sum(min(t_a, n - t) for n in lengths for t in range(n))
-    res = open_loop_errors(ckpt, root, frames=sum(lengths), seed=0, batch_size=256)
+    res = open_loop_errors(ckpt, root, frames=sum(lengths), seed=0, batch_size=256, samples=1)  # counting: one draw
     assert res["frames"] == sum(lengths)
     assert res["actions_compared"] == expected
     res8 = open_loop_errors(ckpt, root, frames=64, seed=0, samples=8)

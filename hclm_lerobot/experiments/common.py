@@ -21,7 +21,9 @@ from hclm_lerobot.viz.progress import progress
 from hclm_lerobot.wbc.controller import WBCConfig
 from hclm_lerobot.wbc.locomotion import LocomotionMode
 
-__all__ = ["RunOptions", "run_command", "write_json"]
+__all__ = ["QUICK_EVAL_MAX_STEPS", "RunOptions", "run_command", "write_json"]
+
+QUICK_EVAL_MAX_STEPS = 40  # --quick: each evaluation trial of a study ends after 2 s of 20 Hz steps
 
 
 @dataclass(frozen=True)

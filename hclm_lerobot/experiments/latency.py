@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hclm_lerobot.errors import ConfigError
-from hclm_lerobot.experiments.common import RunOptions, run_command, write_json
+from hclm_lerobot.experiments.common import QUICK_EVAL_MAX_STEPS, RunOptions, run_command, write_json
 from hclm_lerobot.rollout.evaluation import POLICY_PERIOD_MS
 from hclm_lerobot.viz import plots
 
@@ -66,7 +66,7 @@ def max_tolerated_latency(rows: list[dict], tolerance: float) -> float | None:
 
 
 def run(study: LatencyStudy) -> dict:
-    """The sweep (``quick``: its first and last latency, one trial), the figure and ``latency.json``."""
+    """The sweep (``quick``: its first and last latency, one trial of 2 s), the figure and ``latency.json``."""
     latencies = study.latencies_ms
     trials = 1 if study.quick else study.trials
     if study.quick and len(latencies) > 1:
@@ -79,6 +79,7 @@ def run(study: LatencyStudy) -> dict:
             "--task", study.task, "--orientation", study.orientation, "--policy", str(study.policy),
             "--trials", str(trials), "--seed", str(study.seed), *study.options.argv(at_once),
             "--latency-ms", str(latency_ms), "--json",
+            *(["--max-steps", str(QUICK_EVAL_MAX_STEPS)] if study.quick else []),
         ], threads=study.threads)
         return {"latency_ms": latency_ms, "latency_steps": res["latency_steps"], "successes": res["successes"],
                 "trials": res["trials"], "success_rate": res["success_rate"], "failures": res["failures"],

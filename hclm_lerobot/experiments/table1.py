@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from hclm_lerobot.errors import ConfigError
-from hclm_lerobot.experiments.common import RunOptions, run_command, write_json
+from hclm_lerobot.experiments.common import QUICK_EVAL_MAX_STEPS, RunOptions, run_command, write_json
 from hclm_lerobot.experiments.recipes import TABLE1_EVAL_SEED_OFFSET, TABLE1_RECIPES, TABLE1_TRIALS, Table1Recipe, recipe_for
 
 __all__ = ["FRAMES", "ORIENTATIONS", "Table1Study", "run", "table1_frames", "table_markdown"]
@@ -120,6 +120,7 @@ def _policy_cells(study: Table1Study, task: str, frame: str, train_seed: int, ro
             "--trials", str(study.eval_trials), "--seed", str(study.seed + TABLE1_EVAL_SEED_OFFSET),
             *study.options.argv(at_once), "--json",
             *(["--samples", str(study.samples)] if study.samples is not None else []),
+            *(["--max-steps", str(QUICK_EVAL_MAX_STEPS)] if study.quick else []),
         ], threads=study.threads)
         cells.append({"task": task, "frame": frame, "train_seed": train_seed, "orientation": orientation,
                       "successes": res["successes"], "trials": res["trials"],
