@@ -20,7 +20,7 @@ from typing import Any
 
 from hclm_lerobot.viz.progress import progress
 
-__all__ = ["add_controller_options", "add_json_option", "add_parallel_options", "add_sim_options", "emit", "progress",
+__all__ = ["add_controller_options", "add_json_option", "add_parallel_options", "add_sim_options", "emit", "positive_int", "progress",
            "wbc_config"]
 
 import numpy as np
@@ -59,7 +59,8 @@ def add_controller_options(parser: argparse.ArgumentParser) -> None:
                             "targets kept; default) or relax (the QP with slack-softened rows) (WBCConfig.qp_fallback)")
 
 
-def _jobs(text: str) -> int:
+def positive_int(text: str) -> int:
+    """``"64"`` -> ``64``; not an integer, or < 1, is an argparse error (before anything runs)."""
     try:
         value = int(text)
     except ValueError:
@@ -72,7 +73,7 @@ def _jobs(text: str) -> int:
 def add_parallel_options(parser: argparse.ArgumentParser) -> None:
     """``--jobs`` and ``--ray-address``: where the episodes run (:mod:`hclm_lerobot.rollout.parallel`)."""
     group = parser.add_argument_group("parallel episodes")
-    group.add_argument("--jobs", type=_jobs, default=None,
+    group.add_argument("--jobs", type=positive_int, default=None,
                        help="worker processes, each with its own scene and controller (default: the machine's cores; "
                             "1: this process). Results are seed for seed those of --jobs 1")
     group.add_argument("--ray-address", default=None, metavar="ADDRESS",

@@ -28,25 +28,21 @@ import time
 from pathlib import Path
 
 from hclm_lerobot.errors import HclmError
-from hclm_lerobot.scripts._cli import add_controller_options, add_json_option, add_parallel_options, add_sim_options, emit
+from hclm_lerobot.scripts._cli import (
+    add_controller_options,
+    add_json_option,
+    add_parallel_options,
+    add_sim_options,
+    emit,
+    positive_int,
+)
 
 STUDIES = ("table1", "push", "obstacle", "compliance", "latency", "openloop")
 
 
-def _positive_int(text: str) -> int:
-    """``"64"`` -> ``64``; not an integer, or < 1, is an argparse error (before anything is recorded)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{text!r} must be >= 1")
-    return value
-
-
 def _int_list(text: str) -> tuple[int, ...]:
-    """``"128,256"`` -> ``(128, 256)``, each as :func:`_positive_int`."""
-    return tuple(_positive_int(t) for t in text.split(","))
+    """``"128,256"`` -> ``(128, 256)``, each as :func:`positive_int`."""
+    return tuple(positive_int(t) for t in text.split(","))
 
 
 def _float_list(text: str) -> tuple[float, ...]:
@@ -60,23 +56,23 @@ def _float_list(text: str) -> tuple[float, ...]:
 def _add_table1(s: argparse.ArgumentParser) -> None:
     s.add_argument("--tasks", default=None, help="comma-separated scenarios (default: all four)")
     s.add_argument("--frames", default="W,BW", help="policies to train and evaluate: W, BW or both")
-    s.add_argument("--trials", type=_positive_int, default=None, help="evaluation trials per cell (default: 20)")
-    s.add_argument("--threads", type=_positive_int, default=1, help="torch/OpenMP threads per process")
+    s.add_argument("--trials", type=positive_int, default=None, help="evaluation trials per cell (default: 20)")
+    s.add_argument("--threads", type=positive_int, default=1, help="torch/OpenMP threads per process")
     s.add_argument("--reuse-data", action="store_true", help="keep an already recorded dataset under OUTPUT_DIR/data")
     s.add_argument("--reuse-policies", action="store_true",
                    help="evaluate the checkpoints already under OUTPUT_DIR/policies instead of training")
-    s.add_argument("--samples", type=_positive_int, default=None,
+    s.add_argument("--samples", type=positive_int, default=None,
                    help="chunks sampled per inference and averaged, K (hclm-eval --samples; default: the policy's)")
     recipe = s.add_argument_group("recipe overrides (default: each scenario's Table I recipe, experiments/recipes.py)")
-    recipe.add_argument("--demos", type=_positive_int, default=None, help="successful demonstrations per task")
+    recipe.add_argument("--demos", type=positive_int, default=None, help="successful demonstrations per task")
     recipe.add_argument("--demo-noise-m", type=float, default=None, help="DART execution noise [m] (0: clean)")
-    recipe.add_argument("--train-steps", type=_positive_int, default=None)
+    recipe.add_argument("--train-steps", type=positive_int, default=None)
     recipe.add_argument("--train-seeds", type=_int_list, default=None, help="training seeds, comma-separated")
-    recipe.add_argument("--batch-size", type=_positive_int, default=None)
+    recipe.add_argument("--batch-size", type=positive_int, default=None)
     recipe.add_argument("--lr", type=float, default=None, help="learning rate (cosine schedule)")
     recipe.add_argument("--down-dims", type=_int_list, default=None, help="U-Net stage widths, e.g. 128,256")
-    recipe.add_argument("--step-embed-dim", type=_positive_int, default=None, help="diffusion-step embedding width")
-    recipe.add_argument("--n-obs-steps", type=_positive_int, default=None, help="observation frames per inference")
+    recipe.add_argument("--step-embed-dim", type=positive_int, default=None, help="diffusion-step embedding width")
+    recipe.add_argument("--n-obs-steps", type=positive_int, default=None, help="observation frames per inference")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -99,7 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
             s.add_argument("--task-trials", type=int, default=5, help="seeded expert episodes per push cell (0: skip)")
             s.add_argument("--push-at-s", type=float, default=12.0, help="push time in the episode [s] (carrying: mid-carry)")
         if name == "obstacle":
-            s.add_argument("--trials", type=_positive_int, default=1, help="seeded episodes (seed, seed + 1, ...)")
+            s.add_argument("--trials", type=positive_int, default=1, help="seeded episodes (seed, seed + 1, ...)")
         if name == "compliance":
             s.add_argument("--drift-rate", type=float, default=0.03, help="reference drift speed per arm [m/s]")
             s.add_argument("--servo-kp-scale", type=float, default=None,
@@ -112,14 +108,14 @@ def build_parser() -> argparse.ArgumentParser:
             s.add_argument("--orientation", choices=("nominal", "arbitrary"), default="nominal")
             s.add_argument("--latencies", type=_float_list, default=(0.0, 100.0, 200.0, 300.0, 400.0, 600.0),
                            help="comma-separated latencies [ms]")
-            s.add_argument("--trials", type=_positive_int, default=10)
+            s.add_argument("--trials", type=positive_int, default=10)
             s.add_argument("--tolerance", type=float, default=0.1, help="success-rate drop that counts as a drop")
-            s.add_argument("--threads", type=_positive_int, default=1)
+            s.add_argument("--threads", type=positive_int, default=1)
         if name == "openloop":
             s.add_argument("--policy", type=Path, required=True, help="hclm_diffusion checkpoint (pretrained_model folder)")
             s.add_argument("--dataset-root", type=Path, required=True, help="a dataset recorded by hclm-record")
-            s.add_argument("--frames", type=_positive_int, default=512, help="random frames to predict from")
-            s.add_argument("--samples", type=_positive_int, default=None,
+            s.add_argument("--frames", type=positive_int, default=512, help="random frames to predict from")
+            s.add_argument("--samples", type=positive_int, default=None,
                            help="chunks per observation reduced to one, K (default: the policy's)")
     return p
 
