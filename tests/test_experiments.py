@@ -79,6 +79,8 @@ def test_table1_quick(table1_quick):
         ("W", "nominal"), ("W", "arbitrary"), ("BW", "nominal"), ("BW", "arbitrary")}
     assert "| carrying |" in res["table_markdown"] and (out / "table1.md").is_file()
     assert res["demos"] == {"carrying": 2}
+    for cell in res["cells"]:  # every trial's outcome, for the failure analysis
+        assert [t["seed"] for t in cell["trial_details"]] == cell["seeds"] and len(cell["steps"]) == cell["trials"]
 
 
 @pytest.mark.timeout(1500)
@@ -98,13 +100,14 @@ def test_table1_rerun_reuses_data_and_policies(table1_quick):
 
 @pytest.mark.timeout(1500)
 def test_table1_bw_only_on_the_same_data(table1_quick, tmp_path):
-    """--frames BW: one BW policy, trained with the recipe's weight averaging (every step), W cells absent."""
+    """--frames BW --privileged: one state-only BW policy trained on the image recording (it keeps the
+    environment state) with the recipe's weight averaging (every step), W cells absent."""
     import shutil
 
     _, out = table1_quick
     shutil.copytree(out / "data", tmp_path / "data")
-    res = _run(["table1", "--tasks", "carrying", "--locomotion", "ideal", "--reuse-data", "--frames", "BW"],
-               tmp_path, timeout=1400)
+    res = _run(["table1", "--tasks", "carrying", "--locomotion", "ideal", "--reuse-data", "--frames", "BW",
+                "--privileged"], tmp_path, timeout=1400)
     assert {(c["frame"], c["orientation"]) for c in res["cells"]} == {("BW", "nominal"), ("BW", "arbitrary")}
     assert "| carrying | — | — |" in res["table_markdown"]
     assert all(set(c["failure_modes"]) == {"missed_grasp", "prop_knocked_before_grasp", "slipped", "stalled"} for c in res["cells"])
@@ -114,6 +117,22 @@ def test_table1_bw_only_on_the_same_data(table1_quick, tmp_path):
     assert policy.config.use_ema and int(policy.ema_updates) == 2  # --quick trains 2 steps
     assert tuple(policy.config.down_dims) == (128, 256) and policy.config.n_obs_steps == 2  # carrying's recipe
     assert not policy.config.use_images and policy.config.use_env_state
+
+
+@pytest.mark.timeout(1500)
+def test_table1_default_trains_the_image_policy(table1_quick):
+    """Without --privileged the policies observe both wrist cameras and the EE poses, no environment
+    state, trained on the recording's videos."""
+    from hclm_lerobot.datasets.schema import OBS_ENV_STATE
+    from hclm_lerobot.policies.hclm_diffusion.modeling_hclm_diffusion import HCLMDiffusionPolicy
+
+    res, out = table1_quick
+    assert res["privileged"] is False
+    for frame in ("W", "BW"):
+        policy = HCLMDiffusionPolicy.from_pretrained(out / "policies" / f"carrying_{frame}_s0" / "checkpoints" / "last" / "pretrained_model")
+        assert policy.config.use_images and not policy.config.use_env_state
+        assert OBS_ENV_STATE not in policy.config.input_features
+        assert len(policy.config.image_features) == 2, policy.config.input_features
 
 
 def test_table1_rejects_unknown_frames(tmp_path):
@@ -223,16 +242,46 @@ def _flag(argv, name):
     raise AssertionError(f"{name} not in {argv}")
 
 
-def test_table1_runs_each_scenarios_recipe_by_default(monkeypatch, tmp_path):
-    """Without tuning options every scenario records and trains with its Table I recipe
-    (experiments/recipes.py), state-only; packing trains with both of its training seeds."""
-    from hclm_lerobot.experiments.recipes import TABLE1_RECIPES
-
-    calls = _table1_commands(monkeypatch, tmp_path, "--frames", "BW")
-    trains = [argv for cmd, argv in calls if cmd == "train"]
+def _by_task(trains):
     by_task = {}
     for argv in trains:
         by_task.setdefault(_flag(argv, "--dataset.repo_id").removeprefix("local/hclm_"), []).append(argv)
+    return by_task
+
+
+def test_table1_runs_each_scenarios_image_recipe_by_default(monkeypatch, tmp_path):
+    """Without tuning options every scenario records with both wrist cameras and trains the image
+    policy (no environment state): BW with training seeds 0 and 1, 20 trials per cell; W once,
+    10 trials per cell (experiments/recipes.py, docs/RESULTS.md §2.1)."""
+    calls = _table1_commands(monkeypatch, tmp_path)
+    trains = [argv for cmd, argv in calls if cmd == "train"]
+    by_task = _by_task(trains)
+    assert set(by_task) == {"carrying", "packing", "handover_kitchen", "handover_warehouse"}
+    for task, argvs in by_task.items():
+        assert sorted((_flag(a, "--frame"), _flag(a, "--seed")) for a in argvs) == [("BW", "0"), ("BW", "1"), ("W", "0")], task
+        for argv in argvs:
+            assert _flag(argv, "--policy.use_images") == "true" and _flag(argv, "--policy.use_env_state") == "false"
+            assert _flag(argv, "--steps") == "8000" and _flag(argv, "--policy.n_obs_steps") == "2"
+            assert _flag(argv, "--policy.down_dims") == "[128,256]" and _flag(argv, "--batch_size") == "64"
+            assert "--in-memory" in argv
+    records = [argv for cmd, argv in calls if cmd == "record"]
+    assert len(records) == 4 and not any("--no-images" in a or "--no-video" in a for a in records)
+    evals = [argv for cmd, argv in calls if cmd == "eval"]
+    assert len(evals) == 2 * len(trains)
+    assert {(_flag(a, "--frame"), _flag(a, "--trials")) for a in evals} == {("BW", "20"), ("W", "10")}
+    assert {_flag(a, "--seed") for a in evals} == {"1000"}
+    calls = _table1_commands(monkeypatch, tmp_path, "--trials", "3")  # --trials sets every cell
+    assert {_flag(a, "--trials") for cmd, a in calls if cmd == "eval"} == {"3"}
+
+
+def test_table1_privileged_runs_each_scenarios_state_recipe(monkeypatch, tmp_path):
+    """--privileged: every scenario records and trains with its state-only ablation recipe
+    (experiments/recipes.py PRIVILEGED_RECIPES); packing trains with both of its training seeds."""
+    from hclm_lerobot.experiments.recipes import PRIVILEGED_RECIPES
+
+    calls = _table1_commands(monkeypatch, tmp_path, "--frames", "BW", "--privileged")
+    trains = [argv for cmd, argv in calls if cmd == "train"]
+    by_task = _by_task(trains)
     assert set(by_task) == {"carrying", "packing", "handover_kitchen", "handover_warehouse"}
     expected = {  # task: (steps, n_obs_steps, training seeds), as docs/RESULTS.md §2.2
         "carrying": (8000, 2, ["0"]), "packing": (8000, 2, ["0", "1"]),
@@ -246,7 +295,7 @@ def test_table1_runs_each_scenarios_recipe_by_default(monkeypatch, tmp_path):
             assert _flag(argv, "--policy.use_images") == "false" and _flag(argv, "--policy.use_env_state") == "true"
             assert _flag(argv, "--policy.use_ema") == "true" and _flag(argv, "--policy.prediction_type") == "sample"
             assert _flag(argv, "--policy.scheduler_warmup_steps") == "500" and _flag(argv, "--batch_size") == "64"
-            assert _flag(argv, "--frame") == "BW" and TABLE1_RECIPES[task].train_steps == steps
+            assert _flag(argv, "--frame") == "BW" and PRIVILEGED_RECIPES[task].train_steps == steps
     records = {_flag(argv, "--task"): argv for cmd, argv in calls if cmd == "record"}
     for argv in records.values():  # 50 kept DART demonstrations of at most 63 seeds, state only
         assert _flag(argv, "--until-kept") == "50" and _flag(argv, "--episodes") == "63"

@@ -50,6 +50,25 @@ def test_ordered_map_stops_early_and_checks_jobs():
         worker_count(0, 3)
 
 
+def _slow(state, x: int) -> int:
+    import time
+
+    time.sleep(0.0 if x == 0 else 60.0)
+    return x
+
+
+def test_ordered_map_stopped_early_does_not_wait_for_items_in_flight():
+    """A consumer that stops (until_kept, Ctrl+C, SIGTERM) does not wait for the episodes in flight:
+    the workers are terminated, here in well under the 60 s their items would take."""
+    import time
+
+    gen = ordered_map(_slow, range(6), jobs=2)
+    assert next(gen) == 0
+    t0 = time.monotonic()
+    gen.close()
+    assert time.monotonic() - t0 < 30.0
+
+
 def _last_json(text: str) -> dict:
     return json.loads(text.strip().splitlines()[-1])
 

@@ -1,14 +1,23 @@
 """The Table I recipe of each scenario: how its demonstrations are recorded and its policies trained.
 
 ``hclm-experiment table1`` reads :data:`TABLE1_RECIPES`, so the command with no tuning options
-reproduces docs/RESULTS.md's Table I. Every recipe is state-only: the policy sees both robots' EE
-poses and grippers and the props' poses (``use_images=False``, ``use_env_state=True``), trained in
-memory on the CPU: the privileged ablation of docs/RESULTS.md §2.2, whose cells these recipes
-produced (``source``; §2.4 says why each choice is what it is).
+reproduces docs/RESULTS.md's Table I (§2.1): the paper's policy, which observes both wrist fisheye
+images over the observation window and both robots' EE poses and grippers, nothing else
+(``use_images=True``, ``use_env_state=False``). ``hclm-experiment table1 --privileged`` reads
+:data:`PRIVILEGED_RECIPES` instead: the state-only ablation of §2.2, whose policy reads the props'
+and goals' exact poses (``use_images=False``, ``use_env_state=True``) and no image.
 
-Per scenario (the rest is shared: 50 kept legged DART demonstrations at σ = 0.015 m, the wide
-U-Net ``down_dims (128, 256)`` with a 64-wide step embedding, batch 64, learning rate 2·10⁻⁴
-with a cosine schedule and 500 warm-up steps, the ``sample`` target, EMA weights):
+Shared by every recipe: 50 kept legged DART demonstrations at σ = 0.015 m (nominal orientation),
+the wide U-Net ``down_dims (128, 256)`` with a 64-wide step embedding, batch 64, learning rate
+2·10⁻⁴ with a cosine schedule and ``min(500, steps / 10)`` warm-up steps, the ``sample`` target, EMA
+weights, training in memory on the CPU, 20 evaluation trials per cell from seed 1000.
+
+Image recipes (§2.1): 8 000 steps, a 2-step window, the policy's default wrist encoder
+(:mod:`hclm_lerobot.policies.hclm_diffusion.vision`); BW trained with seeds 0 and 1, both
+reported; W trained once and evaluated on 10 trials per cell (enough to show its collapse under
+the arbitrary orientation, a failing W trial runs to the time limit).
+
+Privileged recipes (§2.2, §2.4 says why each choice is what it is):
 
 * carrying: 8 000 steps, a 2-step observation window, training seed 0;
 * packing: 8 000 steps, a 2-step window, training seeds 0 and 1 (its cells depend on the
@@ -19,11 +28,11 @@ with a cosine schedule and 500 warm-up steps, the ``sample`` target, EMA weights
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from hclm_lerobot.errors import ConfigError
 
-__all__ = ["TABLE1_EVAL_SEED_OFFSET", "TABLE1_RECIPES", "TABLE1_TRIALS", "Table1Recipe", "recipe_for"]
+__all__ = ["PRIVILEGED_RECIPES", "TABLE1_EVAL_SEED_OFFSET", "TABLE1_RECIPES", "TABLE1_TRIALS", "Table1Recipe", "recipe_for"]
 
 TABLE1_TRIALS = 20  # evaluation trials per cell
 TABLE1_EVAL_SEED_OFFSET = 1000  # evaluation seeds: seed + 1000 .. (unseen by the recording's seeds 0 ..)
@@ -41,13 +50,15 @@ class Table1Recipe:
     n_obs_steps: int = 2
     down_dims: tuple[int, ...] = (128, 256)
     step_embed_dim: int = 64
-    train_seeds: tuple[int, ...] = (0,)
+    train_seeds: tuple[int, ...] = (0,)  # BW trainings (and W's unless w_train_seeds)
+    w_train_seeds: tuple[int, ...] | None = None  # W trainings (None: train_seeds)
+    w_trials: int | None = None  # evaluation trials per W cell (None: the study's trials)
     batch_size: int = 64
     lr: float = 2e-4
     prediction_type: str = "sample"
     use_ema: bool = True
-    use_images: bool = False
-    use_env_state: bool = True
+    use_images: bool = True
+    use_env_state: bool = False
 
     def __post_init__(self) -> None:
         for name in ("demos", "train_steps", "n_obs_steps", "step_embed_dim", "batch_size"):
@@ -55,8 +66,12 @@ class Table1Recipe:
                 raise ConfigError(f"Table1Recipe.{name}={getattr(self, name)!r} must be >= 1.")
         if not self.down_dims or any(d < 1 for d in self.down_dims):
             raise ConfigError(f"Table1Recipe.down_dims={self.down_dims!r}: give one or more widths >= 1.")
-        if not self.train_seeds or len(set(self.train_seeds)) != len(self.train_seeds):
-            raise ConfigError(f"Table1Recipe.train_seeds={self.train_seeds!r}: give one or more distinct seeds.")
+        for name in ("train_seeds", "w_train_seeds"):
+            seeds = getattr(self, name)
+            if seeds is not None and (not seeds or len(set(seeds)) != len(seeds)):
+                raise ConfigError(f"Table1Recipe.{name}={seeds!r}: give one or more distinct seeds.")
+        if self.w_trials is not None and self.w_trials < 1:
+            raise ConfigError(f"Table1Recipe.w_trials={self.w_trials!r} must be >= 1 (or None: the study's trials).")
         if not self.demo_noise_m >= 0:
             raise ConfigError(f"Table1Recipe.demo_noise_m={self.demo_noise_m!r} must be >= 0 m.")
         if not self.lr > 0:
@@ -65,6 +80,10 @@ class Table1Recipe:
             raise ConfigError(f"Table1Recipe.prediction_type={self.prediction_type!r} must be 'epsilon' or 'sample'.")
         if not (self.use_images or self.use_env_state):
             raise ConfigError("Table1Recipe: a policy needs images or the environment state (both are off).")
+
+    def seeds(self, frame: str) -> tuple[int, ...]:
+        """The training seeds of ``frame``'s policies (W: ``w_train_seeds`` when set)."""
+        return self.w_train_seeds if frame == "W" and self.w_train_seeds is not None else self.train_seeds
 
     @property
     def warmup_steps(self) -> int:
@@ -101,18 +120,29 @@ def demo_attempts(demos: int) -> int:
     return -(-5 * demos // 4)
 
 
-_HANDOVER = Table1Recipe(source="docs/RESULTS.md §2.2", train_steps=14000, n_obs_steps=8)
+_IMAGE = Table1Recipe(source="docs/RESULTS.md §2.1", train_seeds=(0, 1), w_train_seeds=(0,), w_trials=10)
 TABLE1_RECIPES: dict[str, Table1Recipe] = {
-    "carrying": Table1Recipe(source="docs/RESULTS.md §2.2"),
-    "packing": Table1Recipe(source="docs/RESULTS.md §2.2", train_seeds=(0, 1)),
-    "handover_kitchen": _HANDOVER,
-    "handover_warehouse": _HANDOVER,
+    "carrying": _IMAGE,
+    "packing": _IMAGE,
+    "handover_kitchen": _IMAGE,
+    "handover_warehouse": _IMAGE,
+}
+
+_PRIVILEGED = Table1Recipe(source="docs/RESULTS.md §2.2", use_images=False, use_env_state=True)
+_PRIVILEGED_HANDOVER = replace(_PRIVILEGED, train_steps=14000, n_obs_steps=8)
+PRIVILEGED_RECIPES: dict[str, Table1Recipe] = {
+    "carrying": _PRIVILEGED,
+    "packing": replace(_PRIVILEGED, train_seeds=(0, 1)),
+    "handover_kitchen": _PRIVILEGED_HANDOVER,
+    "handover_warehouse": _PRIVILEGED_HANDOVER,
 }
 
 
-def recipe_for(task: str) -> Table1Recipe:
-    """The Table I recipe of ``task`` (ConfigError naming the scenarios that have one)."""
+def recipe_for(task: str, privileged: bool = False) -> Table1Recipe:
+    """The Table I recipe of ``task`` (``privileged``: the state-only ablation's; ConfigError
+    naming the scenarios that have one)."""
+    recipes = PRIVILEGED_RECIPES if privileged else TABLE1_RECIPES
     try:
-        return TABLE1_RECIPES[task]
+        return recipes[task]
     except KeyError:
-        raise ConfigError(f"no Table I recipe for task {task!r}; recipes: {sorted(TABLE1_RECIPES)}") from None
+        raise ConfigError(f"no Table I recipe for task {task!r}; recipes: {sorted(recipes)}") from None

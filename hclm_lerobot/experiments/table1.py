@@ -43,14 +43,17 @@ def table1_frames(text: str) -> tuple[str, ...]:
 class Table1Study:
     """The table's scenarios, frames and size. ``recipe_overrides`` replaces recipe fields for every
     scenario (e.g. ``{"train_steps": 3000}``); ``samples`` overrides the policies' K at evaluation;
-    ``options.jobs`` policies train / evaluate at a time (one process each, sharing the cores)."""
+    ``options.jobs`` policies train / evaluate at a time (one process each, sharing the cores);
+    ``privileged`` runs the state-only ablation's recipes; ``trials`` (None: each recipe's, 20 per
+    BW cell and ``w_trials`` per W cell) sets every cell's evaluation trials."""
 
     output_dir: Path
     seed: int = 0
     options: RunOptions = RunOptions()
     tasks: tuple[str, ...] = tuple(TABLE1_RECIPES)
     frames: tuple[str, ...] = FRAMES
-    trials: int = TABLE1_TRIALS
+    trials: int | None = None
+    privileged: bool = False
     recipe_overrides: dict[str, Any] = field(default_factory=dict)
     samples: int | None = None
     reuse_data: bool = False
@@ -62,7 +65,7 @@ class Table1Study:
         if not self.tasks:
             raise ConfigError("Table1Study.tasks is empty.")
         table1_frames(",".join(self.frames))
-        if self.trials < 1:
+        if self.trials is not None and self.trials < 1:
             raise ConfigError(f"{self.trials=} must be >= 1.")
         unknown = set(self.recipe_overrides) - set(Table1Recipe.__dataclass_fields__)
         if unknown:
@@ -72,14 +75,23 @@ class Table1Study:
 
     def recipe(self, task: str) -> Table1Recipe:
         """``task``'s recipe with the overrides (``quick``: 2 demos, 2 steps, batch 2, one training)."""
-        recipe = replace(recipe_for(task), **self.recipe_overrides)
+        overrides = dict(self.recipe_overrides)
+        if "train_seeds" in overrides:  # --train-seeds: every frame's trainings
+            overrides.setdefault("w_train_seeds", None)
+        recipe = replace(recipe_for(task, self.privileged), **overrides)
         if self.quick:
-            recipe = replace(recipe, **QUICK_RECIPE, train_seeds=recipe.train_seeds[:1])
+            recipe = replace(recipe, **QUICK_RECIPE, train_seeds=recipe.train_seeds[:1],
+                             w_train_seeds=recipe.seeds("W")[:1])
         return recipe
 
-    @property
-    def eval_trials(self) -> int:
-        return 1 if self.quick else self.trials
+    def eval_trials(self, task: str, frame: str) -> int:
+        """Evaluation trials of one ``frame`` cell of ``task`` (``quick``: 1)."""
+        if self.quick:
+            return 1
+        if self.trials is not None:
+            return self.trials
+        w_trials = self.recipe(task).w_trials
+        return w_trials if frame == "W" and w_trials is not None else TABLE1_TRIALS
 
 
 def policy_dir(out: Path, task: str, frame: str, train_seed: int) -> Path:
@@ -117,7 +129,7 @@ def _policy_cells(study: Table1Study, task: str, frame: str, train_seed: int, ro
     for orientation in ORIENTATIONS:
         res = run_command("hclm_lerobot.scripts.eval", [
             "--task", task, "--orientation", orientation, "--frame", frame, "--policy", str(ckpt),
-            "--trials", str(study.eval_trials), "--seed", str(study.seed + TABLE1_EVAL_SEED_OFFSET),
+            "--trials", str(study.eval_trials(task, frame)), "--seed", str(study.seed + TABLE1_EVAL_SEED_OFFSET),
             *study.options.argv(at_once), "--json",
             *(["--samples", str(study.samples)] if study.samples is not None else []),
             *(["--max-steps", str(QUICK_EVAL_MAX_STEPS)] if study.quick else []),
@@ -126,6 +138,7 @@ def _policy_cells(study: Table1Study, task: str, frame: str, train_seed: int, ro
                       "successes": res["successes"], "trials": res["trials"],
                       "num_action_samples": res.get("num_action_samples"), "failures": res.get("failures", {}),
                       "seeds": res.get("seeds"), "failure_modes": res.get("failure_modes"),
+                      "steps": res.get("steps"), "trial_details": res.get("trial_details"),
                       "train_wall_s": round(train_s, 1), "eval_wall_s": res.get("wall_s")})
     return cells
 
@@ -156,7 +169,8 @@ def run(study: Table1Study) -> dict:
                                       threads=study.threads).get("episodes_recorded")
         else:
             demos[task] = json.loads((root / "meta" / "info.json").read_text())["total_episodes"]
-        jobs = [(frame, s) for s in study.recipe(task).train_seeds for frame in study.frames]
+        recipe = study.recipe(task)
+        jobs = [(frame, s) for frame in study.frames for s in recipe.seeds(frame)]
         at_once = study.options.side_by_side(len(jobs))
         with ThreadPoolExecutor(max_workers=at_once) as pool:  # the policies train / evaluate side by side
             for policy_cells in pool.map(lambda job: _policy_cells(study, task, *job, root, at_once), jobs):
@@ -166,7 +180,8 @@ def run(study: Table1Study) -> dict:
     (out / "table1.md").write_text(table + "\n")
     print(table, file=sys.stderr)
     summary = {"experiment": "table1", "cells": cells, "table_markdown": table, "locomotion": study.options.locomotion,
-               "demos": demos, "trials": study.eval_trials, "seed": study.seed,
+               "demos": demos, "privileged": study.privileged,
+               "trials": {t: {f: study.eval_trials(t, f) for f in study.frames} for t in study.tasks}, "seed": study.seed,
                "recipes": {task: asdict(study.recipe(task)) for task in study.tasks}}
     write_json(out / "table1.json", summary)
     return summary

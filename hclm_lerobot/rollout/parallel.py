@@ -105,8 +105,9 @@ def ordered_map(task: Callable[[Any, T], R], items: Iterable[T], jobs: int | Non
                 setup: Callable[[], Any] = _no_setup, ray_address: str | None = None) -> Iterator[R]:
     """``task(state, item)`` for every item, yielded in item order (see the module docstring).
 
-    At most ``2 × workers`` items are in flight, so a consumer that stops early (``until_kept``)
-    leaves little work behind; stopping (or an error) cancels the items not started yet.
+    At most ``2 × workers`` items are in flight. A consumer that stops early (``until_kept``, Ctrl+C,
+    SIGTERM, an error) drops them: the items not started are cancelled and the worker processes
+    are terminated at once, not waited for (their results would be discarded).
     """
     items = list(items)
     if not items:
@@ -130,6 +131,7 @@ def ordered_map(task: Callable[[Any, T], R], items: Iterable[T], jobs: int | Non
                                initializer=_init_worker, initargs=(setup, threads))
     pending: deque[Future] = deque()
     feed = iter(items)
+    finished = False
     try:
         for item in itertools.islice(feed, 2 * n):
             pending.append(pool.submit(_run_in_worker, task, item))
@@ -138,13 +140,32 @@ def ordered_map(task: Callable[[Any, T], R], items: Iterable[T], jobs: int | Non
             for item in itertools.islice(feed, 1):
                 pending.append(pool.submit(_run_in_worker, task, item))
             yield result
+        finished = True
     finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+        if finished:
+            pool.shutdown(wait=True)
+        else:
+            _terminate(pool)
         for k, v in saved.items():  # the workers are spawned on demand: restored once they are gone
             if v is None:
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+
+
+def _terminate(pool: ProcessPoolExecutor, join_s: float = 5.0) -> None:
+    """Cancel what has not started and end the workers now (SIGTERM, then SIGKILL after ``join_s``)."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())  # CPython's executor keeps them here
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in processes:
+        if proc.is_alive():
+            proc.terminate()
+    deadline = time.monotonic() + join_s
+    for proc in processes:
+        proc.join(max(0.0, deadline - time.monotonic()))
+        if proc.is_alive():
+            proc.kill()
+            proc.join(1.0)
 
 
 def _ray_map(task, items: list, n: int, setup, address: str) -> Iterator:

@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import time
 from collections import Counter
+from contextlib import closing
 from functools import partial
 from pathlib import Path
 
@@ -175,10 +176,12 @@ def main(argv: list[str] | None = None) -> int:
                     rerun_lock.release()
         else:
             controller.close()  # each worker loads its own
-            for run in ordered_map(eval_trial, seeds, jobs, setup=partial(make_eval_worker, spec), ray_address=args.ray_address):
-                runs.append(run)
-                bar.update(1)
-                bar.set_postfix(successes=sum(r.result.success for r in runs))
+            trials = ordered_map(eval_trial, seeds, jobs, setup=partial(make_eval_worker, spec), ray_address=args.ray_address)
+            with closing(trials):  # Ctrl+C / SIGTERM / an error: the workers end now
+                for run in trials:
+                    runs.append(run)
+                    bar.update(1)
+                    bar.set_postfix(successes=sum(r.result.success for r in runs))
     finally:
         bar.close()
     results = [r.result for r in runs]

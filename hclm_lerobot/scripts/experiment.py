@@ -2,7 +2,8 @@
 
 * ``table1``: W against BW policies trained from the same demonstrations, evaluated under the
   nominal and the arbitrary orientation (the paper's Table I), each scenario with its recipe
-  (:mod:`hclm_lerobot.experiments.recipes`): the command without tuning options reproduces it;
+  (:mod:`hclm_lerobot.experiments.recipes`): the command without tuning options reproduces it,
+  with the paper's policy (wrist images + EE poses); ``--privileged`` runs the state-only ablation;
 * ``push``: lateral pushes on robot A's base, standing and during a task (heatmaps, time series);
 * ``obstacle``: a post appears in robot A's path while carrying (barrier values, base paths);
 * ``compliance``: reference drift while both grippers hold the object, with and without the
@@ -56,7 +57,10 @@ def _float_list(text: str) -> tuple[float, ...]:
 def _add_table1(s: argparse.ArgumentParser) -> None:
     s.add_argument("--tasks", default=None, help="comma-separated scenarios (default: all four)")
     s.add_argument("--frames", default="W,BW", help="policies to train and evaluate: W, BW or both")
-    s.add_argument("--trials", type=positive_int, default=None, help="evaluation trials per cell (default: 20)")
+    s.add_argument("--trials", type=positive_int, default=None,
+                   help="evaluation trials per cell (default: the recipe's, 20 per BW cell, 10 per image W cell)")
+    s.add_argument("--privileged", action="store_true",
+                   help="the state-only ablation: policies read the props' exact poses, no image (PRIVILEGED_RECIPES)")
     s.add_argument("--threads", type=positive_int, default=1, help="torch/OpenMP threads per process")
     s.add_argument("--reuse-data", action="store_true", help="keep an already recorded dataset under OUTPUT_DIR/data")
     s.add_argument("--reuse-policies", action="store_true",
@@ -133,12 +137,12 @@ def study(args: argparse.Namespace):
         common_kw["options"] = common.RunOptions.from_args(args)
     if args.experiment == "table1":
         from hclm_lerobot.experiments import table1 as mod
-        from hclm_lerobot.experiments.recipes import TABLE1_RECIPES, TABLE1_TRIALS
+        from hclm_lerobot.experiments.recipes import TABLE1_RECIPES
 
         overrides = {k: getattr(args, k) for k in _RECIPE_FLAGS if getattr(args, k) is not None}
         tasks = tuple(t.strip() for t in args.tasks.split(",")) if args.tasks else tuple(TABLE1_RECIPES)
         cfg = mod.Table1Study(**common_kw, tasks=tasks, frames=mod.table1_frames(args.frames),
-                              trials=args.trials or TABLE1_TRIALS, recipe_overrides=overrides, samples=args.samples,
+                              trials=args.trials, privileged=args.privileged, recipe_overrides=overrides, samples=args.samples,
                               reuse_data=args.reuse_data, reuse_policies=args.reuse_policies, threads=args.threads)
     elif args.experiment == "push":
         from hclm_lerobot.experiments import push as mod

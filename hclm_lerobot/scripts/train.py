@@ -11,8 +11,9 @@ These defaults are added unless the command line sets them already:
     --dataset.video_backend=pyav             (torchcodec needs a system FFmpeg)
 
 ``--frame BW|W`` sets ``--policy.frame`` (BW: canonical, the default of the policy; W: world).
-``--in-memory`` serves a low-dimensional dataset (no cameras: ``--policy.use_images=false --policy.use_env_state=true``)
-from memory: the same training, about 80x faster data loading on CPU
+``--in-memory`` serves the dataset from memory: every column read once and every camera frame the
+policy reads decoded once, at the policy's ``resize_shape`` (none for ``--policy.use_images=false``).
+The same training, with data loading about 70-80x faster on CPU (docs/RESULTS.md §2.1)
 (:mod:`hclm_lerobot.datasets.in_memory`).
 
 Example:
@@ -53,7 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="All other arguments are lerobot-train's (see lerobot-train --help).",
     )
     p.add_argument("--frame", type=str.upper, choices=("BW", "W"), default=None, help="policy frame (sets --policy.frame)")
-    p.add_argument("--in-memory", action="store_true", help="serve a dataset without cameras from memory (fast CPU training)")
+    p.add_argument("--in-memory", action="store_true", help="serve the dataset from memory, camera frames decoded once (fast CPU training)")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last stdout line")
     return p
 
