@@ -8,12 +8,13 @@ import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-__all__ = ["deferred_interrupt", "sigterm_as_interrupt"]
+__all__ = ["INTERRUPT_SIGNALS", "deferred_interrupt", "raise_interrupt", "sigterm_as_interrupt"]
 
-_INTERRUPT_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+INTERRUPT_SIGNALS = (signal.SIGINT, signal.SIGTERM)  # Ctrl+C and SIGTERM: both end a run cleanly
 
 
-def _raise_interrupt(signum: int, _frame) -> None:
+def raise_interrupt(signum: int, _frame) -> None:
+    """A signal handler: ``signum`` raised as KeyboardInterrupt (handled like Ctrl+C)."""
     raise KeyboardInterrupt(signal.Signals(signum).name)
 
 
@@ -23,7 +24,7 @@ def sigterm_as_interrupt() -> Iterator[None]:
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    previous = signal.signal(signal.SIGTERM, raise_interrupt)
     try:
         yield
     finally:
@@ -41,7 +42,7 @@ def deferred_interrupt() -> Iterator[None]:
         yield
         return
     received: list[int] = []
-    previous = {s: signal.signal(s, lambda signum, _frame: received.append(signum)) for s in _INTERRUPT_SIGNALS}
+    previous = {s: signal.signal(s, lambda signum, _frame: received.append(signum)) for s in INTERRUPT_SIGNALS}
     try:
         yield
     finally:

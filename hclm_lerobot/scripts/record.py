@@ -117,18 +117,18 @@ def _resumed_config(parser, args, config_cls):
 
 def _ignore_interrupts() -> None:
     """Once the recording has ended, a late Ctrl+C or SIGTERM no longer cuts the summary short."""
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    from hclm_lerobot.rollout.interrupts import INTERRUPT_SIGNALS
+
+    for sig in INTERRUPT_SIGNALS:
         signal.signal(sig, signal.SIG_IGN)
 
 
-def _sigterm_as_ctrl_c(signum: int, _frame) -> None:
-    raise KeyboardInterrupt(signal.Signals(signum).name)
-
-
 def _run(recorder, args) -> int:
+    from hclm_lerobot.rollout.interrupts import raise_interrupt
+
     # SIGTERM is Ctrl+C for the whole run (the recorder's writes defer both); once the recording has
     # ended, both are ignored until exit, so a late signal does not cut the summary short.
-    signal.signal(signal.SIGTERM, _sigterm_as_ctrl_c)
+    signal.signal(signal.SIGTERM, raise_interrupt)
     code = 0
     try:
         recorder.run(progress=True, jobs=args.jobs, ray_address=args.ray_address)
