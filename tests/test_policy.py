@@ -141,13 +141,7 @@ def meta(dataset_root) -> LeRobotDatasetMetadata:
     return LeRobotDatasetMetadata("local/hclm_tiny", root=dataset_root)
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _one_torch_thread():
-    """Tiny models gain nothing from threads, and on shared cores threads fight; restore afterwards."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

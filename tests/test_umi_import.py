@@ -252,6 +252,28 @@ def test_import_reproduces_the_recordings_bw_state_and_action(imported, original
 
 
 @pytest.mark.slow  # the module's recording (hclm-record, about a minute)
+def test_imported_and_recorded_datasets_merge_with_lerobots_tools(recorded, imported, original, work):
+    """LeRobot's own ``remove_feature`` + ``merge_datasets`` join a recording and an import (same
+    ``robot_type``, same features once the recording's environment state is dropped), frames intact."""
+    from lerobot.datasets.dataset_tools import merge_datasets, remove_feature
+
+    rec = LeRobotDataset(REPO, root=recorded, video_backend="pyav")
+    imp = LeRobotDataset("local/umi", root=imported, video_backend="pyav")
+    assert rec.meta.robot_type == imp.meta.robot_type == schema.DUAL_ROBOT_TYPE
+    stripped = remove_feature(
+        rec, [schema.OBS_ENV_STATE, schema.OBS_ENV_STATE_WORLD], output_dir=work / "rec_noenv", repo_id="local/rec_noenv"
+    )
+    merge_datasets([imp, stripped], output_repo_id="local/mixed", output_dir=work / "mixed")
+    got = _columns(work / "mixed", "local/mixed")
+    assert got["_episodes"] == 4
+    n = len(original[schema.OBS_STATE])
+    for key in (schema.OBS_STATE, schema.ACTION):
+        np.testing.assert_allclose(got[key][n:], original[key], atol=0, rtol=0, err_msg=key)  # the recording, bit for bit
+        np.testing.assert_allclose(got[key][:n], original[key], atol=TOL, rtol=0, err_msg=key)  # its import
+    assert got["episode_index"].tolist() == np.repeat([0, 1, 2, 3], STEPS).tolist()
+
+
+@pytest.mark.slow  # the module's recording (hclm-record, about a minute)
 def test_import_without_bases_implies_a_level_reference(exported_no_bases, original, work):
     """T_ref = a level base holding robot 1's first gripper pose at the nominal position; W unchanged."""
     root = work / "implied"

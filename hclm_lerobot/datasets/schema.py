@@ -34,6 +34,7 @@ __all__ = [
     "ACTION_NAMES",
     "ACTION_WORLD",
     "BASE_POSE_NAMES",
+    "DUAL_ROBOT_TYPE",
     "FRAMES",
     "GRIPPER_INDICES",
     "IMAGE_KEYS",
@@ -61,6 +62,10 @@ __all__ = [
 
 # Frame names as written in configs ("BW", "W"); parsing (case-insensitive) is geometry.Frame's.
 FRAMES: tuple[str, ...] = tuple(member.name for member in Frame)
+
+# ``robot_type`` of every dual-robot dataset, recorded (hclm-record) or imported (hclm-import-umi):
+# one value, so LeRobot's own tools (``lerobot-edit-dataset --operation.type merge``) join them.
+DUAL_ROBOT_TYPE = "hclm_dual_sim"
 
 NUM_ROBOTS = 2
 PER_ROBOT_DIM = 8  # pos (3) + quat (4) + gripper (1)

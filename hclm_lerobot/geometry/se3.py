@@ -136,16 +136,17 @@ def _exp4(rx: float, ry: float, rz: float) -> tuple[float, float, float, float]:
 # --------------------------------------------------------------------------- validation
 
 
-def as_finite_array(x, name: str, tail: tuple[int, ...]) -> np.ndarray:
-    """``x`` as a float64 array of shape ``(..., *tail)`` with finite entries, else GeometryError."""
+def as_finite_array(x, name: str, tail: tuple[int, ...], *, exact: bool = False) -> np.ndarray:
+    """``x`` as a float64 array of shape ``(..., *tail)`` (``exact``: exactly ``tail``) with finite
+    entries, else GeometryError."""
     try:
         a = np.asarray(x, dtype=np.float64)
     except (TypeError, ValueError) as exc:
         raise GeometryError(f"{name} must be a numeric array, got {type(x).__name__}") from exc
     k = len(tail)
-    if a.ndim < k or a.shape[a.ndim - k :] != tail:
-        want = ", ".join(["..."] + [str(d) for d in tail])
-        raise GeometryError(f"{name} must have shape ({want}), got {a.shape}")
+    if a.ndim < k or a.shape[a.ndim - k :] != tail or (exact and a.ndim != k):
+        want = ", ".join(([] if exact else ["..."]) + [str(d) for d in tail])
+        raise GeometryError(f"{name} must have shape ({want}{',' if exact and k == 1 else ''}), got {a.shape}")
     if not np.all(np.isfinite(a)):
         raise GeometryError(f"{name} contains non-finite values (nan or inf)")
     return a

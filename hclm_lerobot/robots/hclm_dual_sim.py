@@ -37,7 +37,7 @@ from lerobot.robots.robot import Robot
 from lerobot.utils.errors import DeviceAlreadyConnectedError, DeviceNotConnectedError
 
 from hclm_lerobot.datasets.policy_frame import CAMERA_NAMES, PolicyFrame, unpack_state
-from hclm_lerobot.datasets.schema import ACTION_NAMES, STATE_DIM, STATE_NAMES
+from hclm_lerobot.datasets.schema import ACTION_NAMES, DUAL_ROBOT_TYPE, STATE_DIM, STATE_NAMES
 from hclm_lerobot.errors import ActionError, SimulationError
 from hclm_lerobot.tasks import connected
 
@@ -93,7 +93,7 @@ class HCLMDualSim(Robot):
     """Two Go2+ARX5 robots in one MuJoCo scene (see the module docstring)."""
 
     config_class = HCLMDualSimConfig
-    name = "hclm_dual_sim"
+    name = DUAL_ROBOT_TYPE
 
     def __init__(self, config: HCLMDualSimConfig) -> None:
         super().__init__(config)

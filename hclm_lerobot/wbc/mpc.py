@@ -75,6 +75,7 @@ import casadi as ca
 import numpy as np
 
 from hclm_lerobot.errors import ConfigError, GeometryError
+from hclm_lerobot.geometry.se3 import as_finite_array
 from hclm_lerobot.sim.arx5_params import N_ARM
 from hclm_lerobot.wbc.barriers import Barriers, BoxObstacle, CircleObstacle, Obstacle, barrier_values
 from hclm_lerobot.wbc.casadi_jit import compiled
@@ -131,15 +132,6 @@ class Linearisation(NamedTuple):
     u_bar: np.ndarray
     x_bar: np.ndarray
     barriers: Barriers
-
-
-def _as_array(name: str, value: object, shape: tuple[int, ...]) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
-    if arr.shape != shape:
-        raise GeometryError(f"{name} has shape {arr.shape}, expected {shape}")
-    if not np.all(np.isfinite(arr)):
-        raise GeometryError(f"{name} contains non-finite values")
-    return arr
 
 
 class KinematicMPC:
@@ -250,15 +242,15 @@ class KinematicMPC:
         rho = c.robot_radius_m + c.margin_m
         if partner_traj is not None:
             active[0] = True
-            centers[:, 0] = _as_array("partner_traj", partner_traj, (n + 1, 2))
+            centers[:, 0] = as_finite_array(partner_traj, "partner_traj", (n + 1, 2), exact=True)
             scale[0, 0] = c.robot_radius_m + c.partner_radius_m + c.margin_m
         for i, obs in enumerate(obstacles, start=1):
             if not isinstance(obs, CircleObstacle | BoxObstacle):
                 raise GeometryError(f"obstacle {i - 1} is a {type(obs).__name__}; use CircleObstacle or BoxObstacle")
             active[i] = True
-            centers[:, i] = _as_array(f"obstacle {i - 1} centre", obs.center_xy_m, (2,))
+            centers[:, i] = as_finite_array(obs.center_xy_m, f"obstacle {i - 1} centre", (2,), exact=True)
             if isinstance(obs, BoxObstacle):
-                half = _as_array(f"obstacle {i - 1} half extents", obs.half_extents_m, (2,))
+                half = as_finite_array(obs.half_extents_m, f"obstacle {i - 1} half extents", (2,), exact=True)
                 if np.any(half <= 0):
                     raise GeometryError(f"obstacle {i - 1}: half extents {half} must be > 0")
                 is_box[i] = True
@@ -272,7 +264,7 @@ class KinematicMPC:
 
     def _references(self, ee_ref_traj: np.ndarray) -> np.ndarray:
         """Validated stages 1..N of ``ee_ref_traj`` (N, 7), quaternions renormalised."""
-        ref = _as_array("ee_ref_traj", ee_ref_traj, (self._n + 1, 7))[1:].copy()
+        ref = as_finite_array(ee_ref_traj, "ee_ref_traj", (self._n + 1, 7), exact=True)[1:].copy()
         norm = np.sqrt(np.sum(ref[:, 3:] ** 2, axis=1))
         if np.any(np.abs(norm - 1.0) > 1e-3):
             raise GeometryError(f"ee_ref_traj quaternions (w, x, y, z) must be unit; norms {norm}")
@@ -304,8 +296,8 @@ class KinematicMPC:
         """:meth:`build_problem` into the QP solver's input arrays (valid until the next build)."""
         c = self.cfg
         n, dt, nb = self._n, c.dt_s, self._nb
-        x0 = _as_array("x0", x0, (N_X,))
-        hold = x0[_HOLD_INDEX] if base_hold is None else _as_array("base_hold", base_hold, (N_HOLD,))
+        x0 = as_finite_array(x0, "x0", (N_X,), exact=True)
+        hold = x0[_HOLD_INDEX] if base_hold is None else as_finite_array(base_hold, "base_hold", (N_HOLD,), exact=True)
         ref = self._references(ee_ref_traj)
         barriers = self._barriers(partner_traj, obstacles)
 

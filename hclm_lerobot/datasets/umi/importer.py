@@ -51,6 +51,7 @@ from hclm_lerobot.datasets.schema import (
     ACTION,
     ACTION_WORLD,
     DEFAULT_IMAGE_HW,
+    DUAL_ROBOT_TYPE,
     IMAGE_KEYS,
     NUM_ROBOTS,
     OBS_BASE_POSE_WORLD,
@@ -100,7 +101,7 @@ UMI_FPS_HZ = 60.0  # GoPro rate of UMI's recordings, used when neither the buffe
 DEMO_LOWPASS_CUTOFF_HZ = 4.0
 DEMO_LOWPASS_ORDER = 2
 DEFAULT_ROBOT_MAP: dict[int, int] = {0: 1, 1: 2}
-ROBOT_TYPE = "umi"
+ROBOT_TYPE = DUAL_ROBOT_TYPE  # as hclm-record writes: imported and recorded datasets merge
 PROVENANCE_FILE = "meta/umi_import.json"
 DEFAULT_TASK = "umi"
 _DEFAULT_GRAVITY_MAP = (0.0, 0.0, -1.0)
