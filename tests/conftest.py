@@ -34,6 +34,8 @@ SLOW: tuple[str, ...] = (
     "tests/test_crash_safe_recording.py::test_repair_restores_the_last_commit_after_a_torn_write",
     "tests/test_crash_safe_recording.py::test_signals_at_random_moments_lose_no_finished_episode",
     "tests/test_demo_noise.py::test_expert_episode_executes_noise_but_returns_the_clean_target",
+    "tests/test_bad_input.py::test_a_dataset_load_prints_no_torchcodec_traceback",
+    "tests/test_in_memory.py::test_hclm_train_runs_data_parallel_through_accelerate",
     "tests/test_in_memory.py::test_lerobot_train_trains_two_steps_on_the_in_memory_datasets",
     "tests/test_in_memory.py::test_recorded_video_dataset_frames_equal_lerobot_dataset",
     "tests/test_lerobot_integration.py::test_lerobot_record_cli_records_one_seeded_episode_per_dataset_episode",

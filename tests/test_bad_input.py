@@ -54,6 +54,19 @@ def dataset(tmp_path) -> Path:
     return root
 
 
+def test_a_dataset_load_prints_no_torchcodec_traceback(dataset):
+    """LeRobot picks its default video decoder on every load: torchcodec either loads (a system
+    FFmpeg is there) or is absent, so the fallback to PyAV is one line, not a page of tracebacks."""
+    import subprocess
+    import sys
+
+    code = f"from lerobot.datasets import LeRobotDataset; LeRobotDataset('local/bad', root={str(dataset)!r})"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                         env={**os.environ, "HF_HUB_OFFLINE": "1"})
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "Traceback" not in out.stderr and "libavutil" not in out.stderr, out.stderr[-2000:]
+
+
 def test_train_on_a_dataset_with_a_deleted_parquet_names_the_file(capsys, dataset, tmp_path):
     victim = sorted((dataset / "data").rglob("*.parquet"))[-1]
     victim.unlink()

@@ -135,6 +135,32 @@ def test_table1_default_trains_the_image_policy(table1_quick):
         assert len(policy.config.image_features) == 2, policy.config.input_features
 
 
+@pytest.mark.timeout(1500)
+def test_umi_quick(table1_quick, tmp_path):
+    """Export without bases, import, mix, train and evaluate: the imported T_ref's offset is measured
+    per episode, the mix takes imported 0 and the recording's other episode, and the recorded
+    baseline's cells come from table1.json (same trial seeds) rather than a second training."""
+    import shutil
+
+    from lerobot.datasets import LeRobotDataset
+
+    _, src = table1_quick
+    shutil.copytree(src / "data", tmp_path / "data")
+    shutil.copy(src / "table1.json", tmp_path / "table1.json")
+    res = _run(["umi", "--task", "carrying", "--locomotion", "ideal", "--reuse-data"], tmp_path, timeout=1400)
+    assert {(c["source"], c["orientation"]) for c in res["cells"]} == {
+        (s, o) for s in ("recorded", "imported", "mixed") for o in ("nominal", "arbitrary")}
+    assert all(c["from"].endswith("table1.json") for c in res["cells"] if c["source"] == "recorded")
+    assert all("from" not in c and c["trials"] == 1 for c in res["cells"] if c["source"] != "recorded")
+    offset = res["reference_offset"]
+    assert offset["episodes"] == 2 and offset["distance_mm"]["max"] < 10.0  # ideal bases: the stance is nominal
+    assert res["mix"] == {"imported": 1, "episodes": [0, 3]}
+    mixed = LeRobotDataset("local/mixed", root=tmp_path / "umi" / "carrying" / "mixed", video_backend="pyav")
+    assert mixed.num_episodes == 4 and mixed.meta.robot_type == "hclm_dual_sim"
+    assert not (tmp_path / "umi" / "carrying" / "carrying.zarr.zip").exists()
+    assert "| imported | 0 |" in res["table_markdown"] and (tmp_path / "umi" / "carrying" / "umi.md").is_file()
+
+
 def test_table1_rejects_unknown_frames(tmp_path):
     out = subprocess.run(
         [sys.executable, "-m", "hclm_lerobot.scripts.experiment", "table1", "--frames", "BW,world", "--quick",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
@@ -225,3 +226,27 @@ def test_lerobot_train_trains_two_steps_on_the_in_memory_datasets(video_root, tm
     assert len(built) == 1 and isinstance(built[0], InMemoryDataset)
     assert built[0].image_hw == (24, 24) and built[0][0][schema.IMAGE_KEYS[0]].shape == (2, 3, 24, 24)
     assert (tmp_path / "train" / "checkpoints" / "000002" / "pretrained_model" / "model.safetensors").is_file()
+
+
+def test_hclm_train_runs_data_parallel_through_accelerate(video_root, tmp_path):
+    """``hclm-train --in-memory --num-processes 2``: two CPU ranks (accelerate launch, gloo) train
+    the image policy on the in-memory dataset, each step seeing 2 x --batch_size samples, and the
+    main rank writes the checkpoint."""
+    import subprocess
+    import sys
+
+    out_dir = tmp_path / "ddp"
+    argv = [sys.executable, "-m", "hclm_lerobot.scripts.train", "--in-memory", "--num-processes", "2", "--json",
+            "--dataset.repo_id=local/video", f"--dataset.root={video_root}", f"--output_dir={out_dir}",
+            "--policy.device=cpu", "--num_workers=0", "--steps=2", "--batch_size=2", "--save_freq=2", "--log_freq=1",
+            "--policy.down_dims=[32,64]", "--policy.diffusion_step_embed_dim=16", "--policy.vision_cnn_channels=[8,16]",
+            "--policy.vision_cnn_strides=[2,2]", "--policy.spatial_softmax_num_keypoints=8",
+            "--policy.resize_shape=[24,24]", "--policy.horizon=8", "--policy.n_action_steps=4",
+            "--policy.num_inference_steps=2", "--policy.num_action_samples=1"]
+    proc = subprocess.run(argv, capture_output=True, text=True, timeout=600,
+                          env={**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "Effective batch size: 2 x 2 = 4" in proc.stderr, proc.stderr[-3000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result["num_processes"] == 2 and result["checkpoint"] == str(out_dir / "checkpoints" / "last" / "pretrained_model")
+    assert (out_dir / "checkpoints" / "000002" / "pretrained_model" / "model.safetensors").is_file()

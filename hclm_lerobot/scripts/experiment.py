@@ -9,7 +9,9 @@
 * ``compliance``: reference drift while both grippers hold the object, with and without the
   cooperative admittance (internal force);
 * ``latency``: one trained policy under simulated inference latency (success against latency);
-* ``openloop``: a checkpoint's open-loop action error on a dataset's own frames.
+* ``openloop``: a checkpoint's open-loop action error on a dataset's own frames;
+* ``umi``: one scenario's demonstrations exported as base-free UMI recordings and imported, the
+  BW image policy trained on them and on a half-and-half mix, against the recorded data's.
 
 Every study takes ``--output-dir``, ``--seed``, ``--quick`` (its smallest size, for tests), prints
 progress on stderr and, with ``--json``, its figures as one JSON object on the last stdout line.
@@ -38,12 +40,23 @@ from hclm_lerobot.scripts._cli import (
     positive_int,
 )
 
-STUDIES = ("table1", "push", "obstacle", "compliance", "latency", "openloop")
+STUDIES = ("table1", "push", "obstacle", "compliance", "latency", "openloop", "umi")
 
 
 def _int_list(text: str) -> tuple[int, ...]:
     """``"128,256"`` -> ``(128, 256)``, each as :func:`positive_int`."""
     return tuple(positive_int(t) for t in text.split(","))
+
+
+def _nonneg_int_list(text: str) -> tuple[int, ...]:
+    """``"0,1"`` -> ``(0, 1)``: seeds, each an integer >= 0."""
+    try:
+        values = tuple(int(t) for t in text.split(","))
+    except ValueError:
+        values = (-1,)
+    if any(v < 0 for v in values):
+        raise argparse.ArgumentTypeError(f"{text!r}: give comma-separated integers >= 0")
+    return values
 
 
 def _float_list(text: str) -> tuple[float, ...]:
@@ -115,6 +128,15 @@ def build_parser() -> argparse.ArgumentParser:
             s.add_argument("--trials", type=positive_int, default=10)
             s.add_argument("--tolerance", type=float, default=0.1, help="success-rate drop that counts as a drop")
             s.add_argument("--threads", type=positive_int, default=1)
+        if name == "umi":
+            s.add_argument("--task", default="carrying", help="scenario whose Table I demonstrations are exported")
+            s.add_argument("--train-seeds", type=_nonneg_int_list, default=(0,), help="BW training seeds, comma-separated")
+            s.add_argument("--mix-imported", type=positive_int, default=None,
+                           help="imported episodes in the mix, the rest recorded (default: half)")
+            s.add_argument("--codec", choices=("raw", "jpegxl"), default="raw",
+                           help="exported image codec (raw: the comparison isolates the missing base)")
+            s.add_argument("--trials", type=positive_int, default=20, help="evaluation trials per cell")
+            s.add_argument("--reuse-data", action="store_true", help="keep an already recorded dataset under OUTPUT_DIR/data")
         if name == "openloop":
             s.add_argument("--policy", type=Path, required=True, help="hclm_diffusion checkpoint (pretrained_model folder)")
             s.add_argument("--dataset-root", type=Path, required=True, help="a dataset recorded by hclm-record")
@@ -163,6 +185,11 @@ def study(args: argparse.Namespace):
         cfg = mod.LatencyStudy(**common_kw, policy=args.policy, task=args.task, orientation=args.orientation,
                                latencies_ms=args.latencies, trials=args.trials, tolerance=args.tolerance,
                                threads=args.threads)
+    elif args.experiment == "umi":
+        from hclm_lerobot.experiments import umi as mod
+
+        cfg = mod.UmiStudy(**common_kw, task=args.task, train_seeds=args.train_seeds, mix_imported=args.mix_imported,
+                           codec=args.codec, trials=args.trials, reuse_data=args.reuse_data)
     else:
         from hclm_lerobot.experiments import openloop as mod
 

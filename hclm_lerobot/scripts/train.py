@@ -1,6 +1,6 @@
 """``hclm-train``: ``lerobot-train`` with the HCLM diffusion policy plugin loaded.
 
-Every argument except ``--frame``, ``--in-memory`` and ``--json`` goes to ``lerobot-train`` unchanged (run as
+Every argument except ``--frame``, ``--in-memory``, ``--num-processes`` and ``--json`` goes to ``lerobot-train`` unchanged (run as
 ``python -m lerobot.scripts.lerobot_train`` with this interpreter; its output goes to stderr).
 These defaults are added unless the command line sets them already:
 
@@ -15,6 +15,10 @@ These defaults are added unless the command line sets them already:
 policy reads decoded once, at the policy's ``resize_shape`` (none for ``--policy.use_images=false``).
 The same training, with data loading about 70-80x faster on CPU (docs/RESULTS.md §2.1)
 (:mod:`hclm_lerobot.datasets.in_memory`).
+``--num-processes N`` (N > 1) runs the training data-parallel through LeRobot's own route,
+``accelerate launch --multi_gpu --num_processes N`` (torchrun; on ``--policy.device=cpu`` the
+ranks join over gloo): each rank trains on ``--batch_size`` samples, so one step sees N times
+as many; ``--in-memory`` works the same (each rank holds its own copy).
 
 Example:
     hclm-train --dataset.repo_id=local/handover --dataset.root=data/handover \\
@@ -55,8 +59,29 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--frame", type=str.upper, choices=("BW", "W"), default=None, help="policy frame (sets --policy.frame)")
     p.add_argument("--in-memory", action="store_true", help="serve the dataset from memory, camera frames decoded once (fast CPU training)")
+    p.add_argument("--num-processes", type=_positive_int, default=1, metavar="N",
+                   help="data-parallel ranks through accelerate launch (1: one process); one step sees N x --batch_size samples")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last stdout line")
     return p
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: give an integer >= 1")
+    return value
+
+
+def launch_prefix(num_processes: int) -> list[str]:
+    """The interpreter arguments before ``-m MODULE``: none for one process, else ``accelerate
+    launch`` with ``num_processes`` data-parallel ranks on this machine (no mixed precision)."""
+    if num_processes == 1:
+        return []
+    return ["-m", "accelerate.commands.launch", "--multi_gpu", "--num_processes", str(num_processes),
+            "--num_machines", "1", "--mixed_precision", "no", "--dynamo_backend", "no"]
 
 
 def _given(flag: str, args: list[str]) -> str | None:
@@ -134,7 +159,8 @@ def main(argv: list[str] | None = None) -> int:
     problem = preflight(args)
     if problem is not None:
         parser.error(problem)
-    cmd = [sys.executable, "-m", IN_MEMORY_TRAIN_MODULE if ours.in_memory else LEROBOT_TRAIN_MODULE, *args]
+    module = IN_MEMORY_TRAIN_MODULE if ours.in_memory else LEROBOT_TRAIN_MODULE
+    cmd = [sys.executable, *launch_prefix(ours.num_processes), "-m", module, *args]
     print(f"hclm-train: {shlex.join(cmd)}", file=sys.stderr, flush=True)
     start = time.perf_counter()
     started_at = time.time()
@@ -149,6 +175,7 @@ def main(argv: list[str] | None = None) -> int:
         "frame": _given("--policy.frame", args) or ("BW" if _given("--policy.type", args) == "hclm_diffusion" else None),
         "wall_s": round(time.perf_counter() - start, 3),
         "lerobot_train_args": args,
+        "num_processes": ours.num_processes,
     }
     emit(result, ours.json)
     return proc.returncode
