@@ -152,6 +152,7 @@ def _mixed_dataset(study: UmiStudy, recorded: Path, imported: Path) -> tuple[Pat
 
 
 def _train_argv(study: UmiStudy, root: Path, repo_id: str, run_dir: Path, seed: int, episodes: list[int] | None) -> list[str]:
+    """The ``hclm-train`` command line of one policy: the recipe, on ``episodes`` of ``root`` (None: all)."""
     sel = [f"--dataset.episodes=[{','.join(map(str, episodes))}]"] if episodes is not None else []
     return ["--frame", FRAME, "--in-memory", f"--dataset.repo_id={repo_id}", f"--dataset.root={root}", *sel,
             f"--output_dir={run_dir}", "--policy.device=cpu", "--num_workers=0", "--log_freq=100",
@@ -160,22 +161,29 @@ def _train_argv(study: UmiStudy, root: Path, repo_id: str, run_dir: Path, seed: 
 
 def _cells(study: UmiStudy, source: str, seed: int, data: tuple[Path, str, list[int] | None], run_dir: Path,
            at_once: int) -> list[dict]:
-    """Train one policy (unless its checkpoint is there) and evaluate it under both orientations."""
+    """Train one policy (unless its checkpoint is there) and evaluate it under both orientations
+    (unless ``run_dir`` holds that evaluation already, on the same trial seeds)."""
     ckpt = run_dir / "checkpoints" / "last" / "pretrained_model"
     threads = max(1, default_jobs() // at_once)
     t0 = time.perf_counter()
     if not (ckpt / "model.safetensors").is_file():
         shutil.rmtree(run_dir, ignore_errors=True)
-        run_command("hclm_lerobot.scripts.train", _train_argv(study, *data, run_dir, seed), threads=threads, parse_json=False)
+        root, repo_id, episodes = data
+        run_command("hclm_lerobot.scripts.train", _train_argv(study, root, repo_id, run_dir, seed, episodes),
+                    threads=threads, parse_json=False)
     train_s = time.perf_counter() - t0
+    seeds = list(range(study.seed + TABLE1_EVAL_SEED_OFFSET, study.seed + TABLE1_EVAL_SEED_OFFSET + study.eval_trials))
     cells = []
     for orientation in ORIENTATIONS:
-        res = run_command("hclm_lerobot.scripts.eval", [
-            "--task", study.task, "--orientation", orientation, "--frame", FRAME, "--policy", str(ckpt),
-            "--trials", str(study.eval_trials), "--seed", str(study.seed + TABLE1_EVAL_SEED_OFFSET),
-            *study.options.argv(at_once), "--json",
-            *(["--max-steps", str(QUICK_EVAL_MAX_STEPS)] if study.quick else []),
-        ], threads=threads)
+        saved = run_dir / f"eval_{orientation}.json"  # a rerun keeps the evaluations already made
+        res = json.loads(saved.read_text()) if saved.is_file() else None
+        if res is None or res.get("seeds") != seeds:
+            res = run_command("hclm_lerobot.scripts.eval", [
+                "--task", study.task, "--orientation", orientation, "--frame", FRAME, "--policy", str(ckpt),
+                "--trials", str(study.eval_trials), "--seed", str(seeds[0]), *study.options.argv(at_once), "--json",
+                *(["--max-steps", str(QUICK_EVAL_MAX_STEPS)] if study.quick else []),
+            ], threads=threads)
+            write_json(saved, res)
         cells.append({"source": source, "train_seed": seed, "orientation": orientation, "successes": res["successes"],
                       "trials": res["trials"], "failures": res.get("failures", {}), "seeds": res.get("seeds"),
                       "failure_modes": res.get("failure_modes"), "train_wall_s": round(train_s, 1),
