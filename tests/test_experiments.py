@@ -161,6 +161,24 @@ def test_umi_quick(table1_quick, tmp_path):
     assert "| imported | 0 |" in res["table_markdown"] and (tmp_path / "umi" / "carrying" / "umi.md").is_file()
 
 
+def test_pose_offset_matches_scipys_relative_rotation_and_translation():
+    """``pose_offset``: ``T_a^-1 T_b``'s translation in ``a`` and its rotation angle, against scipy."""
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    from hclm_lerobot.experiments.umi import pose_offset
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        Ra, Rb = Rotation.random(random_state=rng), Rotation.random(random_state=rng)
+        pa, pb = rng.normal(size=3), rng.normal(size=3)
+        Ta, Tb = np.eye(4), np.eye(4)
+        Ta[:3, :3], Ta[:3, 3], Tb[:3, :3], Tb[:3, 3] = Ra.as_matrix(), pa, Rb.as_matrix(), pb
+        translation_mm, angle_deg = pose_offset(Ta, Tb)
+        np.testing.assert_allclose(translation_mm, 1e3 * Ra.inv().apply(pb - pa), atol=1e-9)
+        assert abs(angle_deg - np.degrees((Ra.inv() * Rb).magnitude())) < 1e-7
+
+
 def test_table1_rejects_unknown_frames(tmp_path):
     out = subprocess.run(
         [sys.executable, "-m", "hclm_lerobot.scripts.experiment", "table1", "--frames", "BW,world", "--quick",

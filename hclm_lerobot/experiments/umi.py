@@ -37,14 +37,14 @@ from pathlib import Path
 import numpy as np
 
 from hclm_lerobot.datasets import schema
-from hclm_lerobot.errors import ConfigError
+from hclm_lerobot.errors import ConfigError, DatasetError
 from hclm_lerobot.experiments.common import QUICK_EVAL_MAX_STEPS, RunOptions, run_command, write_json
 from hclm_lerobot.experiments.recipes import TABLE1_EVAL_SEED_OFFSET, TABLE1_TRIALS, recipe_for
 from hclm_lerobot.experiments.table1 import ORIENTATIONS, QUICK_RECIPE, Table1Study, policy_dir, record_argv
 from hclm_lerobot.geometry import matrix_to_quat
 from hclm_lerobot.rollout.parallel import default_jobs
 
-__all__ = ["SOURCES", "UmiStudy", "reference_offsets", "run", "table_markdown"]
+__all__ = ["SOURCES", "UmiStudy", "pose_offset", "reference_offsets", "run", "table_markdown"]
 
 SOURCES = ("recorded", "imported", "mixed")  # where a policy's demonstrations come from
 FRAME = "BW"  # the frame whose T_ref the import implies (a W policy does not use it)
@@ -99,6 +99,14 @@ class UmiStudy:
         return self.output_dir / "umi" / self.task
 
 
+def pose_offset(T_w_a: np.ndarray, T_w_b: np.ndarray) -> tuple[np.ndarray, float]:
+    """Frame ``b`` in frame ``a``: ``T_err = T_w_a^-1 T_w_b``; returns its translation [mm] (in
+    ``a``) and rotation angle ``θ = 2 atan2(|q.xyz|, |q.w|)`` [deg] of ``q = quat(R_err)``."""
+    err = np.linalg.inv(np.asarray(T_w_a, dtype=np.float64)) @ np.asarray(T_w_b, dtype=np.float64)
+    q = matrix_to_quat(err[:3, :3])  # (w, x, y, z)
+    return 1e3 * err[:3, 3], float(np.degrees(2.0 * np.arctan2(np.linalg.norm(q[1:]), abs(q[0]))))
+
+
 def reference_offsets(recorded_root: Path, imported_root: Path) -> dict:
     """Per episode, the imported (implied) T_ref against the recorded one at t = 0 (module docstring,
     step 3): translation [mm] (its vector in the recorded ref frame) and rotation angle [deg]."""
@@ -114,15 +122,14 @@ def reference_offsets(recorded_root: Path, imported_root: Path) -> dict:
 
     rec, imp = first_refs(recorded_root), first_refs(imported_root)
     if sorted(rec) != sorted(imp):
-        raise ConfigError(f"{imported_root} has episodes {sorted(imp)}, {recorded_root} has {sorted(rec)}")
+        raise DatasetError(f"{imported_root} has episodes {sorted(imp)}, {recorded_root} has {sorted(rec)}: "
+                           "not an import of that recording")
     per_episode = []
     for ep in sorted(rec):
-        err = np.linalg.inv(rec[ep]) @ imp[ep]
-        q = matrix_to_quat(err[:3, :3])  # (w, x, y, z)
-        angle = 2.0 * np.arctan2(np.linalg.norm(q[1:]), abs(q[0]))
-        per_episode.append({"episode": ep, "translation_mm": (1e3 * err[:3, 3]).round(2).tolist(),
-                            "distance_mm": round(float(1e3 * np.linalg.norm(err[:3, 3])), 2),
-                            "rotation_deg": round(float(np.degrees(angle)), 3)})
+        translation_mm, angle_deg = pose_offset(rec[ep], imp[ep])
+        per_episode.append({"episode": ep, "translation_mm": translation_mm.round(2).tolist(),
+                            "distance_mm": round(float(np.linalg.norm(translation_mm)), 2),
+                            "rotation_deg": round(angle_deg, 3)})
     dist = np.array([e["distance_mm"] for e in per_episode])
     rot = np.array([e["rotation_deg"] for e in per_episode])
     vec = np.array([e["translation_mm"] for e in per_episode])
