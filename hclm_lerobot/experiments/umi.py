@@ -95,6 +95,12 @@ class UmiStudy:
         return 1 if self.quick else self.trials
 
     @property
+    def eval_seeds(self) -> list[int]:
+        """Table I's trial seeds: ``seed + 1000 ..``, ``eval_trials`` of them."""
+        first = self.seed + TABLE1_EVAL_SEED_OFFSET
+        return list(range(first, first + self.eval_trials))
+
+    @property
     def work_dir(self) -> Path:
         return self.output_dir / "umi" / self.task
 
@@ -179,7 +185,7 @@ def _cells(study: UmiStudy, source: str, seed: int, data: tuple[Path, str, list[
         run_command("hclm_lerobot.scripts.train", _train_argv(study, root, repo_id, run_dir, seed, episodes),
                     threads=threads, parse_json=False)
     train_s = time.perf_counter() - t0
-    seeds = list(range(study.seed + TABLE1_EVAL_SEED_OFFSET, study.seed + TABLE1_EVAL_SEED_OFFSET + study.eval_trials))
+    seeds = study.eval_seeds
     cells = []
     for orientation in ORIENTATIONS:
         saved = run_dir / f"eval_{orientation}.json"  # a rerun keeps the evaluations already made
@@ -203,13 +209,12 @@ def _table1_cells(study: UmiStudy) -> list[dict]:
     path = study.output_dir / "table1.json"
     if not path.is_file():
         return []
-    want = list(range(study.seed + TABLE1_EVAL_SEED_OFFSET, study.seed + TABLE1_EVAL_SEED_OFFSET + study.eval_trials))
     cells = [{"source": "recorded", "train_seed": c["train_seed"], "orientation": c["orientation"],
               "successes": c["successes"], "trials": c["trials"], "failures": c.get("failures", {}), "seeds": c.get("seeds"),
               "failure_modes": c.get("failure_modes"), "from": str(path)}
              for c in json.loads(path.read_text()).get("cells", [])
              if c.get("task") == study.task and c.get("frame") == FRAME and c.get("train_seed") in study.train_seeds
-             and c.get("seeds") == want]
+             and c.get("seeds") == study.eval_seeds]
     have = {(c["train_seed"], c["orientation"]) for c in cells}
     return cells if have == {(s, o) for s in study.train_seeds for o in ORIENTATIONS} else []
 

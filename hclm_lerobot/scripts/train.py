@@ -34,7 +34,7 @@ import sys
 import time
 from pathlib import Path
 
-from hclm_lerobot.scripts._cli import emit
+from hclm_lerobot.scripts._cli import emit, positive_int
 
 LEROBOT_TRAIN_MODULE = "lerobot.scripts.lerobot_train"
 IN_MEMORY_TRAIN_MODULE = "hclm_lerobot.scripts._lerobot_train_in_memory"
@@ -59,20 +59,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--frame", type=str.upper, choices=("BW", "W"), default=None, help="policy frame (sets --policy.frame)")
     p.add_argument("--in-memory", action="store_true", help="serve the dataset from memory, camera frames decoded once (fast CPU training)")
-    p.add_argument("--num-processes", type=_positive_int, default=1, metavar="N",
+    p.add_argument("--num-processes", type=positive_int, default=1, metavar="N",
                    help="data-parallel ranks through accelerate launch (1: one process); one step sees N x --batch_size samples")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last stdout line")
     return p
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{text!r}: give an integer >= 1")
-    return value
 
 
 def launch_prefix(num_processes: int) -> list[str]:
