@@ -85,7 +85,8 @@ def test_table1_quick(table1_quick):
 
 @pytest.mark.timeout(1500)
 def test_table1_rerun_reuses_data_and_policies(table1_quick):
-    """--reuse-data --reuse-policies evaluates the same checkpoints again without recording or training."""
+    """--reuse-data --reuse-policies evaluates the same checkpoints again without recording or training
+    (with --samples 2), and a second identical command reuses those evaluations."""
     first, out = table1_quick
     ckpt = out / "policies" / "carrying_BW_s0" / "checkpoints" / "last" / "pretrained_model" / "model.safetensors"
     mtime = ckpt.stat().st_mtime_ns
@@ -96,6 +97,13 @@ def test_table1_rerun_reuses_data_and_policies(table1_quick):
     assert res["demos"] == first["demos"]
     assert all(c["train_wall_s"] < 1.0 for c in res["cells"]), res["cells"]
     assert len(res["cells"]) == 4
+    # every evaluation is kept beside its checkpoint; the same command again takes it back unevaluated
+    saved = ckpt.parents[3] / "eval_nominal.json"
+    kept_mtime = saved.stat().st_mtime_ns
+    again = _run(["table1", "--tasks", "carrying", "--locomotion", "ideal", "--reuse-data", "--reuse-policies",
+                  "--samples", "2"], out, timeout=1400)
+    assert saved.stat().st_mtime_ns == kept_mtime
+    assert [c["trial_details"] for c in again["cells"]] == [c["trial_details"] for c in res["cells"]]
 
 
 @pytest.mark.timeout(1500)
@@ -365,7 +373,9 @@ def test_table1_options_override_the_recipe(monkeypatch, tmp_path):
     assert {_flag(a, "--trials") for cmd, a in calls if cmd == "eval"} == {"2"}
     from hclm_lerobot.scripts import experiment as cli
 
-    for bad in (["--down-dims", "128,x"], ["--down-dims", "128,0"], ["--step-embed-dim", "0"], ["--n-obs-steps", "0"]):
+    assert cli.build_parser().parse_args(["table1", "--train-seeds", "0,1"]).train_seeds == (0, 1)  # seed 0 is the recipe's
+    for bad in (["--down-dims", "128,x"], ["--down-dims", "128,0"], ["--step-embed-dim", "0"], ["--n-obs-steps", "0"],
+                ["--train-seeds", "-1"], ["--train-seeds", "x"]):
         with pytest.raises(SystemExit):
             cli.build_parser().parse_args(["table1", *bad])
     with pytest.raises(SystemExit):  # a recipe value the recipe rejects: before anything runs

@@ -127,13 +127,22 @@ def _policy_cells(study: Table1Study, task: str, frame: str, train_seed: int, ro
     train_s = time.perf_counter() - t0
     cells = []
     for orientation in ORIENTATIONS:
-        res = run_command("hclm_lerobot.scripts.eval", [
+        argv = [
             "--task", task, "--orientation", orientation, "--frame", frame, "--policy", str(ckpt),
             "--trials", str(study.eval_trials(task, frame)), "--seed", str(study.seed + TABLE1_EVAL_SEED_OFFSET),
             *study.options.argv(at_once), "--json",
             *(["--samples", str(study.samples)] if study.samples is not None else []),
             *(["--max-steps", str(QUICK_EVAL_MAX_STEPS)] if study.quick else []),
-        ], threads=study.threads)
+        ]
+        # Each evaluation is kept beside its checkpoint as it ends, so a stopped study loses no finished
+        # cell; a rerun with --reuse-policies takes it back when its command line is the same.
+        saved = run_dir / f"eval_{orientation}.json"
+        kept = json.loads(saved.read_text()) if saved.is_file() else {}
+        if kept.get("argv") == argv:
+            res = kept["result"]
+        else:
+            res = run_command("hclm_lerobot.scripts.eval", argv, threads=study.threads)
+            write_json(saved, {"argv": argv, "result": res})
         cells.append({"task": task, "frame": frame, "train_seed": train_seed, "orientation": orientation,
                       "successes": res["successes"], "trials": res["trials"],
                       "num_action_samples": res.get("num_action_samples"), "failures": res.get("failures", {}),

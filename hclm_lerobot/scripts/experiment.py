@@ -84,7 +84,7 @@ def _add_table1(s: argparse.ArgumentParser) -> None:
     recipe.add_argument("--demos", type=positive_int, default=None, help="successful demonstrations per task")
     recipe.add_argument("--demo-noise-m", type=float, default=None, help="DART execution noise [m] (0: clean)")
     recipe.add_argument("--train-steps", type=positive_int, default=None)
-    recipe.add_argument("--train-seeds", type=_int_list, default=None, help="training seeds, comma-separated")
+    recipe.add_argument("--train-seeds", type=_nonneg_int_list, default=None, help="training seeds, comma-separated")
     recipe.add_argument("--batch-size", type=positive_int, default=None)
     recipe.add_argument("--lr", type=float, default=None, help="learning rate (cosine schedule)")
     recipe.add_argument("--down-dims", type=_int_list, default=None, help="U-Net stage widths, e.g. 128,256")
