@@ -48,14 +48,17 @@ def test_bench_json_has_the_contract_keys_and_types(bench_result):
     r = bench_result
     for key in ("wbc_tick_ms", "mpc_solve_ms", "mpc_solve_ms_per_robot", "render_ms_per_frame", "render_ms_single_camera",
                 "render_third_person_ms", "policy_chunk_ms", "policy_chunk_ms_image", "policy_train_step_ms",
-                "policy_train_step_ms_image"):
+                "policy_train_step_ms_image", "policy_train_step_ms_image_camera_hw"):
         assert isinstance(r[key], dict), key
         assert _is_number(r[key]["median"]) and _is_number(r[key]["p99"]) and r[key]["median"] > 0, key
     for key in ("sim_realtime_factor", "dataset_frames_per_s", "record_frames_per_s", "policy_train_step_ratio_image",
-                "wrist_arena_mean_abs_diff"):
+                "policy_train_step_ratio_image_camera_hw", "wrist_arena_mean_abs_diff"):
         assert _is_number(r[key]) and r[key] > 0, key
     assert r["policy_chunk_ms"]["num_action_samples"] >= 1
     assert r["policy_train_step_ms"]["batch"] == 64 and r["policy_train_step_ms_image"]["batch"] == 64
+    # the recipe's frames: decoded at the policy's resize_shape by hclm-train --in-memory; and the camera's
+    assert r["policy_train_step_ms_image"]["image_hw"] == list(r["policy_image"]["resize_shape"])
+    assert r["policy_train_step_ms_image_camera_hw"]["image_hw"] == [128, 128]
     assert r["policy_state_only"]["use_images"] is False and r["policy_state_only"]["use_env_state"] is True
     assert r["policy_image"]["use_images"] is True
     assert r["render"]["image_hw"] == [128, 128] and r["render"]["cameras_per_pass"] == 2

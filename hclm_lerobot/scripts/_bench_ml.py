@@ -71,7 +71,8 @@ def _policy(variant: str):
     return cfg, HCLMDiffusionPolicy(cfg, dataset_stats=ds_stats), env_dim
 
 
-def _observation(cfg, env_dim: int, batch: int, gen) -> dict:
+def _observation(cfg, env_dim: int, batch: int, gen, image_hw: tuple[int, int] | None = None) -> dict:
+    """Random normalised inputs; images at ``image_hw`` (None: the features' camera size)."""
     import torch
 
     from hclm_lerobot.datasets import schema
@@ -81,7 +82,8 @@ def _observation(cfg, env_dim: int, batch: int, gen) -> dict:
     if schema.OBS_ENV_STATE in cfg.input_features:
         obs[schema.OBS_ENV_STATE] = torch.rand(batch, n_obs, env_dim, generator=gen) * 2 - 1
     for key, ft in cfg.image_features.items():
-        obs[key] = torch.rand(batch, n_obs, *ft.shape, generator=gen)
+        shape = (ft.shape[0], *image_hw) if image_hw is not None else ft.shape
+        obs[key] = torch.rand(batch, n_obs, *shape, generator=gen)
     return obs
 
 
@@ -93,6 +95,7 @@ def _describe(cfg) -> dict:
         "num_inference_steps": cfg.num_inference_steps,
         "vision_backbone": cfg.vision_backbone if cfg.image_features else None,
         "crop_shape": list(cfg.crop_shape) if cfg.image_features and cfg.crop_shape else None,
+        "resize_shape": list(cfg.resize_shape) if cfg.image_features and cfg.resize_shape else None,
         "n_obs_steps": cfg.n_obs_steps,
         "horizon": cfg.horizon,
     }
@@ -120,20 +123,26 @@ def bench_policy(n_chunks: int, variant: str) -> dict:
             f"policy_{variant}": {**_describe(cfg), "chunk_shape": list(chunk.shape), "torch_threads": torch.get_num_threads()}}
 
 
-def bench_train_step(n_steps: int, variant: str, batch: int = TRAIN_BATCH) -> dict:
+def bench_train_step(n_steps: int, variant: str, batch: int = TRAIN_BATCH, frames: str = "in_memory") -> dict:
     """One optimiser step at batch ``batch``: forward (loss), backward, AdamW step, EMA update.
 
-    The batch is resident in memory (data loading is not timed; the in-memory path holds decoded
-    frames). The first step (allocation, lazy init) is a warm-up.
+    The batch is resident in memory (data loading is not timed). ``frames="in_memory"`` serves the
+    image policy's frames at its ``resize_shape``, as ``hclm-train --in-memory`` (the recipe's
+    training) decodes them; ``frames="camera"`` at the camera's 128 px, as ``LeRobotDataset``
+    serves them, so the step resizes them first (``policy_train_step_ms_image_camera_hw``). The
+    first step (allocation, lazy init) is a warm-up.
     """
     import torch
 
     from hclm_lerobot.datasets import schema
 
+    if frames not in ("in_memory", "camera"):
+        raise ValueError(f"frames={frames!r}: 'in_memory' or 'camera'")
     cfg, policy, env_dim = _policy(variant)
     policy.train()
     gen = torch.Generator().manual_seed(1)
-    data = _observation(cfg, env_dim, batch, gen)
+    hw = tuple(cfg.resize_shape) if frames == "in_memory" and cfg.image_features and cfg.resize_shape else None
+    data = _observation(cfg, env_dim, batch, gen, image_hw=hw)
     data[schema.ACTION] = torch.rand(batch, cfg.horizon, schema.STATE_DIM, generator=gen) * 2 - 1
     data["action_is_pad"] = torch.zeros(batch, cfg.horizon, dtype=torch.bool)
     optim = torch.optim.AdamW(policy.get_optim_params(), lr=cfg.optimizer_lr, weight_decay=cfg.optimizer_weight_decay)
@@ -149,7 +158,10 @@ def bench_train_step(n_steps: int, variant: str, batch: int = TRAIN_BATCH) -> di
     step()
     times = _timed_ms(step, n_steps)
     key = "policy_train_step_ms" if variant == "state_only" else "policy_train_step_ms_image"
-    return {key: {**stats(times), "batch": batch}}
+    if variant != "state_only" and frames == "camera":
+        key += "_camera_hw"
+    image_hw = list(hw or next(iter(cfg.image_features.values())).shape[1:]) if cfg.image_features else None
+    return {key: {**stats(times), "batch": batch, "image_hw": image_hw}}
 
 
 # -------------------------------------------------------------------------------------- dataset

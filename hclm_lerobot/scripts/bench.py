@@ -29,8 +29,10 @@ it is a rate:
   (``num_action_samples``) and DDIM steps; ``policy_chunk_ms_image``, the same for the default
   config (wrist images). CPU, B = 1, after a warm-up.
 * **train**: ``policy_train_step_ms`` / ``policy_train_step_ms_image``: one optimiser step at batch
-  64 (forward, backward, AdamW, EMA) of the same two configs; ``policy_train_step_ratio_image``
-  is the image step over the state-only one.
+  64 (forward, backward, AdamW, EMA) of the same two configs, the image policy's frames at its
+  ``resize_shape`` as ``hclm-train --in-memory`` serves them; ``policy_train_step_ratio_image`` is
+  the image step over the state-only one. ``policy_train_step_ms_image_camera_hw`` (and its ratio)
+  feeds 128 px camera frames, as ``LeRobotDataset`` serves them, resized inside the step.
 * **dataset**: ``dataset_frames_per_s``, frames of the dual-robot schema written to a
   ``LeRobotDataset`` (``save_episode`` and ``finalize`` included).
 * **record**: ``record_frames_per_s``, ``hclm-record``'s recorder on one legged expert episode
@@ -91,7 +93,8 @@ FIGURES = (
     ("render_ms_per_frame", False), ("render_ms_single_camera", False), ("render_third_person_ms", False),
     ("wbc_tick_ms", False), ("mpc_solve_ms", False), ("mpc_solve_ms_per_robot", False), ("sim_realtime_factor", True),
     ("policy_chunk_ms", False), ("policy_chunk_ms_image", False), ("policy_train_step_ms", False),
-    ("policy_train_step_ms_image", False), ("dataset_frames_per_s", True), ("record_frames_per_s", True),
+    ("policy_train_step_ms_image", False), ("policy_train_step_ms_image_camera_hw", False),
+    ("dataset_frames_per_s", True), ("record_frames_per_s", True),
 )
 # A figure REV does not report under its own name is compared with the one it measured the same way.
 FIGURE_FALLBACK = {"render_ms_single_camera": "render_ms_per_frame"}
@@ -377,8 +380,11 @@ def run_sections(names: list[str], seconds: float, sizes: dict[str, int], agains
 
 
 def _train(ml, n_steps: int) -> dict:
-    out = {**ml.bench_train_step(n_steps, "state_only"), **ml.bench_train_step(n_steps, "image")}
-    out["policy_train_step_ratio_image"] = round(out["policy_train_step_ms_image"]["median"] / out["policy_train_step_ms"]["median"], 3)
+    out = {**ml.bench_train_step(n_steps, "state_only"), **ml.bench_train_step(n_steps, "image"),
+           **ml.bench_train_step(n_steps, "image", frames="camera")}
+    state_ms = out["policy_train_step_ms"]["median"]
+    out["policy_train_step_ratio_image"] = round(out["policy_train_step_ms_image"]["median"] / state_ms, 3)
+    out["policy_train_step_ratio_image_camera_hw"] = round(out["policy_train_step_ms_image_camera_hw"]["median"] / state_ms, 3)
     return out
 
 
