@@ -63,6 +63,8 @@ def test_bench_json_has_the_contract_keys_and_types(bench_result):
     assert r["policy_image"]["use_images"] is True
     assert r["render"]["image_hw"] == [128, 128] and r["render"]["cameras_per_pass"] == 2
     assert r["record"]["images"] is True and r["record"]["frames"] >= 2
+    assert _is_number(r["sim_realtime_factor_arms_props_only"]) and _is_number(r["arm_contacts_rtf_cost"])
+    assert len(r["contacts"]["rtf_blocks"]["default"]) == len(r["contacts"]["rtf_blocks"]["props_only"]) == r["contacts"]["blocks"]
     assert r["eval_jobs_speedup"] is None and r["eval_jobs"]["skipped"] == "--quick"
     assert isinstance(r["cores"], int) and r["cores"] >= 1
     for key in ("machine", "mujoco", "torch"):

@@ -16,6 +16,9 @@ it is a rate:
   - ``sim_realtime_factor``: simulated seconds / wall seconds of the whole loop (physics at
     1 kHz, locomotion policies, WBC incl. MPC).
 
+* **contacts**: ``arm_contacts_rtf_cost``, the real-time factor the arms' contacts with floor,
+  furniture and robots cost: the wbc loop on the default model and on one whose arms touch the
+  props only, in alternated blocks (:func:`bench_contacts`).
 * **render**: ``render_ms_per_frame``, one 128x128 wrist fisheye frame as observations make them:
   :meth:`DualRobotScene.render_wrists` (both cameras in one pass, remap included) divided by the
   number of cameras; ``render_ms_single_camera``, :meth:`DualRobotScene.render_wrist` of one
@@ -87,11 +90,12 @@ ARM_YAW_SWING_RAD = 0.25  # amplitude of the EE target's rotation about world z
 ROBOT_START = ((0.0, 0.0, 0.0), (0.0, 1.5, 0.0))  # (x, y, yaw) per robot
 # Two obstacles beside the robots' paths (in the MPC's and the QP's barrier lists, not in physics).
 OBSTACLES = (((1.2, -0.8), 0.2), ((1.2, 2.3), 0.2))
-SECTIONS = ("wbc", "render", "images", "policy", "train", "dataset", "record", "jobs")
+SECTIONS = ("wbc", "contacts", "render", "images", "policy", "train", "dataset", "record", "jobs")
 # (figure, True when larger is better); figures both revisions report are compared by --against.
 FIGURES = (
     ("render_ms_per_frame", False), ("render_ms_single_camera", False), ("render_third_person_ms", False),
     ("wbc_tick_ms", False), ("mpc_solve_ms", False), ("mpc_solve_ms_per_robot", False), ("sim_realtime_factor", True),
+    ("sim_realtime_factor_arms_props_only", True),
     ("policy_chunk_ms", False), ("policy_chunk_ms_image", False), ("policy_train_step_ms", False),
     ("policy_train_step_ms_image", False), ("policy_train_step_ms_image_camera_hw", False),
     ("dataset_frames_per_s", True), ("record_frames_per_s", True),
@@ -100,12 +104,14 @@ FIGURES = (
 FIGURE_FALLBACK = {"render_ms_single_camera": "render_ms_per_frame"}
 
 
-def _sizes(quick: bool) -> dict[str, int]:
+def _sizes(quick: bool) -> dict[str, float]:
     if quick:
         return {"render_frames": 30, "third_person_frames": 2, "policy_chunks": 2, "train_steps": 1, "dataset_frames": 10,
-                "record_steps": 4, "jobs_trials": 0, "jobs_steps": 0, "images_every": 20, "images_max_steps": 40}
+                "record_steps": 4, "contact_blocks": 2, "contact_block_s": 0.5, "jobs_trials": 0, "jobs_steps": 0,
+                "images_every": 20, "images_max_steps": 40}
     return {"render_frames": 100, "third_person_frames": 10, "policy_chunks": 10, "train_steps": 5, "dataset_frames": 200,
-            "record_steps": 100, "jobs_trials": 4, "jobs_steps": 150, "images_every": 30, "images_max_steps": 0}
+            "record_steps": 100, "contact_blocks": 10, "contact_block_s": 2.0, "jobs_trials": 4, "jobs_steps": 150,
+            "images_every": 30, "images_max_steps": 0}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -173,42 +179,58 @@ def _timed(fn: Callable, sink: list[float]) -> Callable:
     return wrapper
 
 
+class _WalkingArms:
+    """The bench's motion on one scene: both robots walk forward (legged, full WBC, MPC on) while
+    their EE targets swing; ``waypoints(n)`` advances it by ``n`` 20 Hz waypoints."""
+
+    def __init__(self, scene_config=None) -> None:
+        from hclm_lerobot.sim.scene import DualRobotScene
+        from hclm_lerobot.wbc.barriers import CircleObstacle
+        from hclm_lerobot.wbc.controller import WBCConfig, WholeBodyController
+        from hclm_lerobot.wbc.locomotion import LocomotionConfig
+
+        self.scene = DualRobotScene(scene_config)
+        self.scene.reset(ROBOT_START)
+        self.cfg = WBCConfig(locomotion=LocomotionConfig(mode="legged"))
+        self.ctrl = WholeBodyController(self.scene, self.cfg)
+        self.ctrl.set_obstacles([CircleObstacle(c, r) for c, r in OBSTACLES])
+        for _ in range(WARMUP_TICKS):
+            self.ctrl.tick()
+        self.p0 = np.array([self.scene.ee_pose(i)[0] for i in range(2)])
+        self.q0 = np.array([self.scene.ee_pose(i)[1] for i in range(2)])
+        self.done = 0  # waypoints run
+
+    def waypoints(self, n: int, bar: bool = False):
+        """Run ``n`` waypoints; yields every tick's :class:`TickInfo`."""
+        from hclm_lerobot.geometry import quat_mul, rpy_to_quat
+
+        steps = progress(range(n), desc="hclm-bench wbc") if bar else range(n)
+        for _ in steps:
+            self.done += 1
+            t = self.done * self.cfg.waypoint_dt_s
+            phase = 2 * np.pi * ARM_SWING_HZ * t
+            pos = self.p0 + np.array([WALK_SPEED_M_S * t, ARM_SWING_M * np.sin(phase), ARM_SWING_M * np.sin(2 * phase)])
+            dq = rpy_to_quat(np.array([0.0, 0.0, ARM_YAW_SWING_RAD * np.sin(phase)]))
+            quat = np.stack([quat_mul(dq, self.q0[i]) for i in range(2)])
+            self.ctrl.set_targets(pos, quat, np.array([float(np.sin(phase) > 0)] * 2))
+            yield from self.ctrl.run_waypoint()
+
+
 def bench_wbc(sim_seconds: float) -> dict:
     """Walk both robots with moving arms through the full WBC (legged, MPC on); see the module doc."""
-    from hclm_lerobot.geometry import quat_mul, rpy_to_quat
-    from hclm_lerobot.sim.scene import DualRobotScene
-    from hclm_lerobot.wbc.controller import WBCConfig, WholeBodyController
-    from hclm_lerobot.wbc.locomotion import LocomotionConfig
-    from hclm_lerobot.wbc.barriers import CircleObstacle
-
-    scene = DualRobotScene()
-    scene.reset(ROBOT_START)
-    cfg = WBCConfig(locomotion=LocomotionConfig(mode="legged"))
-    ctrl = WholeBodyController(scene, cfg)
-    ctrl.set_obstacles([CircleObstacle(c, r) for c, r in OBSTACLES])
+    run = _WalkingArms()
+    scene, cfg, ctrl = run.scene, run.cfg, run.ctrl
     per_robot: list[float] = []  # [ms] each robot's KinematicMPC.solve, timed around the call
     for solver in ctrl.mpc:
         solver.solve = _timed(solver.solve, per_robot)
-    for _ in range(WARMUP_TICKS):
-        ctrl.tick()
-    per_robot.clear()
-    p0 = np.array([scene.ee_pose(i)[0] for i in range(2)])
-    q0 = np.array([scene.ee_pose(i)[1] for i in range(2)])
 
     n_waypoints = max(1, int(round(sim_seconds / cfg.waypoint_dt_s)))
     reactive_ms, mpc_ms = [], []
     t_wall = time.perf_counter()
-    for w in progress(range(n_waypoints), desc="hclm-bench wbc"):
-        t = (w + 1) * cfg.waypoint_dt_s
-        phase = 2 * np.pi * ARM_SWING_HZ * t
-        pos = p0 + np.array([WALK_SPEED_M_S * t, ARM_SWING_M * np.sin(phase), ARM_SWING_M * np.sin(2 * phase)])
-        dq = rpy_to_quat(np.array([0.0, 0.0, ARM_YAW_SWING_RAD * np.sin(phase)]))
-        quat = np.stack([quat_mul(dq, q0[i]) for i in range(2)])
-        ctrl.set_targets(pos, quat, np.array([float(np.sin(phase) > 0)] * 2))
-        for info in ctrl.run_waypoint():
-            reactive_ms.append(info.reactive_ms)
-            if info.mpc_ms > 0:
-                mpc_ms.append(info.mpc_ms)
+    for info in run.waypoints(n_waypoints, bar=True):
+        reactive_ms.append(info.reactive_ms)
+        if info.mpc_ms > 0:
+            mpc_ms.append(info.mpc_ms)
     wall = time.perf_counter() - t_wall
     sim = n_waypoints * cfg.waypoint_dt_s
     fallen = [scene.fallen(i) for i in range(2)]
@@ -232,6 +254,38 @@ def bench_wbc(sim_seconds: float) -> dict:
             "fallen": fallen,
             "base_forward_m": [round(x, 3) for x in walked],
         },
+    }
+
+
+def bench_contacts(blocks: int, block_s: float) -> dict:
+    """The cost of the arms' contacts: the wbc section's loop on two scenes in one process, the
+    default model (arms and grippers collide with the floor, furniture and robots) and
+    ``RobotModelConfig(arm_collisions=False)`` (props only), run in ``blocks`` alternated blocks of
+    ``block_s`` simulated seconds each (the order swapped every block, so drift in the machine's
+    speed falls on both). ``sim_realtime_factor_arms_props_only`` is the second scene's real-time
+    factor; ``arm_contacts_rtf_cost`` = 1 - median over block pairs of RTF_default / RTF_props_only."""
+    from hclm_lerobot.sim.robot import RobotModelConfig
+    from hclm_lerobot.sim.scene import SceneConfig
+
+    runs = {"default": _WalkingArms(), "props_only": _WalkingArms(SceneConfig(robot=RobotModelConfig(arm_collisions=False)))}
+    n = max(1, int(round(block_s / runs["default"].cfg.waypoint_dt_s)))
+    rtf: dict[str, list[float]] = {k: [] for k in runs}
+    for b in range(blocks):
+        for name in (("default", "props_only") if b % 2 == 0 else ("props_only", "default")):
+            t0 = time.perf_counter()
+            for _ in runs[name].waypoints(n):
+                pass
+            rtf[name].append(n * runs[name].cfg.waypoint_dt_s / (time.perf_counter() - t0))
+    ratio = [a / b for a, b in zip(rtf["default"], rtf["props_only"])]
+    fallen = {k: [r.scene.fallen(i) for i in range(2)] for k, r in runs.items()}
+    for r in runs.values():
+        r.scene.close()
+    return {
+        "sim_realtime_factor_default_model": round(float(np.median(rtf["default"])), 3),
+        "sim_realtime_factor_arms_props_only": round(float(np.median(rtf["props_only"])), 3),
+        "arm_contacts_rtf_cost": round(1.0 - float(np.median(ratio)), 4),
+        "contacts": {"blocks": blocks, "block_sim_s": round(n * runs["default"].cfg.waypoint_dt_s, 3),
+                     "rtf_blocks": {k: [round(x, 3) for x in v] for k, v in rtf.items()}, "fallen": fallen},
     }
 
 
@@ -340,7 +394,11 @@ def bench_tree(tree: Path, commit: str, rev: str, args: argparse.Namespace) -> d
     if args.seconds is not None and "--seconds" in known:
         opts += ["--seconds", str(args.seconds)]
     if "--sections" in known:
-        opts += ["--sections", args.sections]
+        listed = subprocess.run([sys.executable, "-c", "from hclm_lerobot.scripts.bench import SECTIONS; print(','.join(SECTIONS))"],
+                                cwd=tree, env=env, capture_output=True, text=True)  # REV's sections: the others are left out
+        theirs = set(listed.stdout.strip().split(",")) if listed.returncode == 0 else None
+        wanted = [s.strip() for s in args.sections.split(",") if s.strip() and (theirs is None or s.strip() in theirs)]
+        opts += ["--sections", ",".join(wanted)]
     _log(f"against {rev} ({commit[:10]}): {' '.join(opts)}")
     proc = subprocess.run([*cmd, *opts], cwd=tree, env=env, stdout=subprocess.PIPE, text=True)
     if proc.returncode != 0:
@@ -358,6 +416,7 @@ def run_sections(names: list[str], seconds: float, sizes: dict[str, int], agains
 
     table: dict[str, Callable[[], dict]] = {
         "wbc": lambda: {**bench_wbc(seconds), **bench_mink()},
+        "contacts": lambda: bench_contacts(sizes["contact_blocks"], sizes["contact_block_s"]),
         "render": lambda: bench_render(sizes["render_frames"], sizes["third_person_frames"]),
         "images": lambda: images.bench_images(sizes["images_every"], sizes["images_max_steps"] or None, against_tree),
         "policy": lambda: {**ml.bench_policy(sizes["policy_chunks"], "state_only"), **ml.bench_policy(sizes["policy_chunks"], "image")},
