@@ -340,7 +340,7 @@ def test_table1_privileged_runs_each_scenarios_state_recipe(monkeypatch, tmp_pat
         "handover_kitchen": (14000, 8, ["0"]), "handover_warehouse": (14000, 8, ["0"]),
     }
     for task, (steps, n_obs, seeds) in expected.items():
-        assert [_flag(a, "--seed") for a in by_task[task]] == seeds, task
+        assert sorted(_flag(a, "--seed") for a in by_task[task]) == seeds, task  # they train side by side, in any order
         for argv in by_task[task]:
             assert _flag(argv, "--steps") == str(steps) and _flag(argv, "--policy.n_obs_steps") == str(n_obs)
             assert _flag(argv, "--policy.down_dims") == "[128,256]" and _flag(argv, "--policy.diffusion_step_embed_dim") == "64"

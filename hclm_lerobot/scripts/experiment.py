@@ -77,7 +77,8 @@ def _add_table1(s: argparse.ArgumentParser) -> None:
     s.add_argument("--threads", type=positive_int, default=1, help="torch/OpenMP threads per process")
     s.add_argument("--reuse-data", action="store_true", help="keep an already recorded dataset under OUTPUT_DIR/data")
     s.add_argument("--reuse-policies", action="store_true",
-                   help="evaluate the checkpoints already under OUTPUT_DIR/policies instead of training")
+                   help="evaluate the checkpoints already under OUTPUT_DIR/policies instead of training (an "
+                        "evaluation already kept beside its checkpoint, eval_ORIENTATION.json, by the same command is reused)")
     s.add_argument("--samples", type=positive_int, default=None,
                    help="chunks sampled per inference and averaged, K (hclm-eval --samples; default: the policy's)")
     recipe = s.add_argument_group("recipe overrides (default: each scenario's Table I recipe, experiments/recipes.py)")
