@@ -269,7 +269,7 @@ def test_latency_rejects_bad_latencies(latencies, message, tmp_path):
 def _table1_commands(monkeypatch, tmp_path, *options):
     """The hclm-record / hclm-train / hclm-eval command lines ``hclm-experiment table1 OPTIONS`` runs
     (the commands themselves replaced by a recorder returning what the CLI's JSON would hold)."""
-    from hclm_lerobot.experiments import table1
+    from hclm_lerobot.experiments import common, table1
     from hclm_lerobot.scripts import experiment as cli
 
     calls = []
@@ -279,6 +279,7 @@ def _table1_commands(monkeypatch, tmp_path, *options):
         return {"episodes_recorded": 50, "successes": 0, "trials": 1}
 
     monkeypatch.setattr(table1, "run_command", fake)
+    monkeypatch.setattr(common, "run_command", fake)  # the evaluations run through common.kept_command
     cfg, run = cli.study(cli.build_parser().parse_args(["table1", "--output-dir", str(tmp_path), *options]))
     run(cfg)
     return calls
@@ -398,3 +399,23 @@ def test_table_markdown_shows_every_training_of_a_scenario():
     table = table_markdown(cells, ("packing",))
     assert "| packing (training seed 0) | — | — | 14/20 | 12/20 |" in table
     assert "| packing (training seed 1) | — | — | 20/20 | 20/20 |" in table
+
+
+def test_kept_command_keeps_each_result_and_reruns_only_a_changed_command(monkeypatch, tmp_path):
+    """common.kept_command writes the command's JSON beside its argv as it ends and takes it back for
+    the same argv; another argv runs again and replaces it."""
+    from hclm_lerobot.experiments import common
+
+    runs = []
+
+    def fake(module, argv, threads=None, parse_json=True):
+        runs.append(list(argv))
+        return {"successes": len(runs)}
+
+    monkeypatch.setattr(common, "run_command", fake)
+    saved = tmp_path / "p" / "eval_nominal.json"
+    assert common.kept_command(saved, "m", ["--trials", "2"]) == {"successes": 1}
+    assert json.loads(saved.read_text()) == {"argv": ["--trials", "2"], "result": {"successes": 1}}
+    assert common.kept_command(saved, "m", ["--trials", "2"]) == {"successes": 1} and len(runs) == 1
+    assert common.kept_command(saved, "m", ["--trials", "3"]) == {"successes": 2} and len(runs) == 2
+    assert json.loads(saved.read_text())["argv"] == ["--trials", "3"]

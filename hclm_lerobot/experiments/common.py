@@ -93,6 +93,17 @@ def write_json(path: Path, data: dict) -> None:
     path.write_text(json.dumps(data, indent=2, default=float))
 
 
+def kept_command(saved: Path, module: str, argv: list[str], threads: int | None = None) -> dict:
+    """:func:`run_command`'s JSON, kept in ``saved`` (with ``argv``) the moment the command ends, so a
+    stopped study loses no finished command; a rerun with the same ``argv`` takes it back unrun."""
+    kept = json.loads(saved.read_text()) if saved.is_file() else {}
+    if kept.get("argv") == argv:
+        return kept["result"]
+    res = run_command(module, argv, threads=threads)
+    write_json(saved, {"argv": argv, "result": res})
+    return res
+
+
 def run_command(module: str, argv: list[str], threads: int | None = None, parse_json: bool = True) -> dict:
     """Run ``python -m module argv`` (an ``hclm-*`` command) in a subprocess and return its last JSON
     line (``{}`` with ``parse_json=False``); its stderr is passed on. ``threads`` caps OpenMP/MKL.

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from hclm_lerobot.errors import ConfigError
-from hclm_lerobot.experiments.common import QUICK_EVAL_MAX_STEPS, RunOptions, run_command, write_json
+from hclm_lerobot.experiments.common import QUICK_EVAL_MAX_STEPS, RunOptions, kept_command, run_command, write_json
 from hclm_lerobot.experiments.recipes import TABLE1_EVAL_SEED_OFFSET, TABLE1_RECIPES, TABLE1_TRIALS, Table1Recipe, recipe_for
 
 __all__ = ["FRAMES", "ORIENTATIONS", "Table1Study", "run", "table1_frames", "table_markdown"]
@@ -134,15 +134,8 @@ def _policy_cells(study: Table1Study, task: str, frame: str, train_seed: int, ro
             *(["--samples", str(study.samples)] if study.samples is not None else []),
             *(["--max-steps", str(QUICK_EVAL_MAX_STEPS)] if study.quick else []),
         ]
-        # Each evaluation is kept beside its checkpoint as it ends, so a stopped study loses no finished
-        # cell; a rerun with --reuse-policies takes it back when its command line is the same.
-        saved = run_dir / f"eval_{orientation}.json"
-        kept = json.loads(saved.read_text()) if saved.is_file() else {}
-        if kept.get("argv") == argv:
-            res = kept["result"]
-        else:
-            res = run_command("hclm_lerobot.scripts.eval", argv, threads=study.threads)
-            write_json(saved, {"argv": argv, "result": res})
+        # kept beside its checkpoint: a rerun with --reuse-policies takes it back when its command line is the same
+        res = kept_command(run_dir / f"eval_{orientation}.json", "hclm_lerobot.scripts.eval", argv, threads=study.threads)
         cells.append({"task": task, "frame": frame, "train_seed": train_seed, "orientation": orientation,
                       "successes": res["successes"], "trials": res["trials"],
                       "num_action_samples": res.get("num_action_samples"), "failures": res.get("failures", {}),

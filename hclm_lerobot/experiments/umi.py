@@ -38,7 +38,7 @@ import numpy as np
 
 from hclm_lerobot.datasets import schema
 from hclm_lerobot.errors import ConfigError, DatasetError
-from hclm_lerobot.experiments.common import QUICK_EVAL_MAX_STEPS, RunOptions, run_command, write_json
+from hclm_lerobot.experiments.common import QUICK_EVAL_MAX_STEPS, RunOptions, kept_command, run_command, write_json
 from hclm_lerobot.experiments.recipes import TABLE1_EVAL_SEED_OFFSET, TABLE1_TRIALS, recipe_for
 from hclm_lerobot.experiments.table1 import ORIENTATIONS, QUICK_RECIPE, Table1Study, policy_dir, record_argv
 from hclm_lerobot.geometry import matrix_to_quat
@@ -175,7 +175,7 @@ def _train_argv(study: UmiStudy, root: Path, repo_id: str, run_dir: Path, seed: 
 def _cells(study: UmiStudy, source: str, seed: int, data: tuple[Path, str, list[int] | None], run_dir: Path,
            at_once: int) -> list[dict]:
     """Train one policy (unless its checkpoint is there) and evaluate it under both orientations
-    (unless ``run_dir`` holds that evaluation already, on the same trial seeds)."""
+    (unless ``run_dir`` holds that evaluation already, by the same command line)."""
     ckpt = run_dir / "checkpoints" / "last" / "pretrained_model"
     threads = max(1, default_jobs() // at_once)
     t0 = time.perf_counter()
@@ -188,15 +188,11 @@ def _cells(study: UmiStudy, source: str, seed: int, data: tuple[Path, str, list[
     seeds = study.eval_seeds
     cells = []
     for orientation in ORIENTATIONS:
-        saved = run_dir / f"eval_{orientation}.json"  # a rerun keeps the evaluations already made
-        res = json.loads(saved.read_text()) if saved.is_file() else None
-        if res is None or res.get("seeds") != seeds:
-            res = run_command("hclm_lerobot.scripts.eval", [
-                "--task", study.task, "--orientation", orientation, "--frame", FRAME, "--policy", str(ckpt),
-                "--trials", str(study.eval_trials), "--seed", str(seeds[0]), *study.options.argv(at_once), "--json",
-                *(["--max-steps", str(QUICK_EVAL_MAX_STEPS)] if study.quick else []),
-            ], threads=threads)
-            write_json(saved, res)
+        res = kept_command(run_dir / f"eval_{orientation}.json", "hclm_lerobot.scripts.eval", [  # a rerun keeps it
+            "--task", study.task, "--orientation", orientation, "--frame", FRAME, "--policy", str(ckpt),
+            "--trials", str(study.eval_trials), "--seed", str(seeds[0]), *study.options.argv(at_once), "--json",
+            *(["--max-steps", str(QUICK_EVAL_MAX_STEPS)] if study.quick else []),
+        ], threads=threads)
         cells.append({"source": source, "train_seed": seed, "orientation": orientation, "successes": res["successes"],
                       "trials": res["trials"], "failures": res.get("failures", {}), "seeds": res.get("seeds"),
                       "failure_modes": res.get("failure_modes"), "train_wall_s": round(train_s, 1),

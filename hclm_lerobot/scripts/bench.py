@@ -410,7 +410,7 @@ def bench_tree(tree: Path, commit: str, rev: str, args: argparse.Namespace) -> d
 
 
 # ----------------------------------------------------------------------------------------- main
-def run_sections(names: list[str], seconds: float, sizes: dict[str, int], against_tree: Path | None = None) -> dict:
+def run_sections(names: list[str], seconds: float, sizes: dict[str, float], against_tree: Path | None = None) -> dict:
     from hclm_lerobot.scripts import _bench_images as images
     from hclm_lerobot.scripts import _bench_ml as ml
 
