@@ -25,6 +25,7 @@ SLOW: tuple[str, ...] = (
     "tests/test_parallel.py",
     "tests/test_record_eval_cli.py",
     "tests/test_reproducibility.py",
+    "tests/test_scenery.py",
     "tests/test_success_gate.py",
     # single tests
     "tests/test_closed_chain_servos.py::test_servos_soften_only_while_both_grippers_hold_the_shared_object",

@@ -69,6 +69,55 @@ def test_ordered_map_stopped_early_does_not_wait_for_items_in_flight():
     assert time.monotonic() - t0 < 30.0
 
 
+def _cut_result(state, item: tuple[int, str]) -> int:
+    """Item 0 returns. The others wait until the consumer has item 0 (``marker`` exists), then write
+    part of a result (a length header and 100 of the 1 MiB it announces) and hang: the pipe as a
+    worker killed while it sends an episode leaves it."""
+    import struct
+    import sys
+    import time
+    from pathlib import Path
+
+    x, marker = item
+    if x == 0:
+        return 0
+    while not Path(marker).exists():
+        time.sleep(0.05)
+    frame = sys._getframe()
+    while "result_queue" not in frame.f_locals:  # CPython's worker loop, which sends the results
+        frame = frame.f_back
+    os.write(frame.f_locals["result_queue"]._writer.fileno(), struct.pack("!i", 1 << 20) + b"x" * 100)
+    time.sleep(600.0)
+    return x
+
+
+_STOP_DURING_A_CUT_RESULT = """
+import sys, time
+from pathlib import Path
+from test_parallel import _cut_result
+from hclm_lerobot.rollout.parallel import ordered_map
+
+marker = sys.argv[1]
+gen = ordered_map(_cut_result, [(x, marker) for x in range(4)], jobs=2)
+assert next(gen) == 0
+Path(marker).touch()
+time.sleep(3.0)  # a cut result is in the pipe: the executor's reader waits for the rest of it
+gen.close()
+print("stopped")
+"""
+
+
+def test_a_run_stopped_while_a_result_is_cut_off_exits(tmp_path):
+    """The run exits (it is not left waiting for the rest of a result whose worker was killed)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    proc = subprocess.run([sys.executable, "-c", _STOP_DURING_A_CUT_RESULT, str(tmp_path / "item0_received")],
+                          cwd=Path(__file__).parent, capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert proc.returncode == 0 and proc.stdout.strip() == "stopped", proc.stderr[-2000:]
+
+
 def _last_json(text: str) -> dict:
     return json.loads(text.strip().splitlines()[-1])
 

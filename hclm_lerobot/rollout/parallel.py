@@ -154,8 +154,18 @@ def ordered_map(task: Callable[[Any, T], R], items: Iterable[T], jobs: int | Non
 
 
 def _terminate(pool: ProcessPoolExecutor, join_s: float = 5.0) -> None:
-    """Cancel what has not started and end the workers now (SIGTERM, then SIGKILL after ``join_s``)."""
-    processes = list((getattr(pool, "_processes", None) or {}).values())  # CPython's executor keeps them here
+    """Cancel what has not started and end the workers now (SIGTERM, then SIGKILL after ``join_s``).
+
+    A worker killed while it sends a result leaves a cut message in the result pipe, and the
+    executor's manager thread would wait for the rest of it forever (the interpreter joins that
+    thread at exit, so the run would never exit). Once the workers are gone this process holds the
+    pipe's last write end: closing it turns the wait into end-of-file, which the manager thread
+    handles as a broken pool and ends on.
+    """
+    # CPython's executor keeps its processes, result queue and manager thread in these attributes.
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    result_queue = getattr(pool, "_result_queue", None)
+    manager = getattr(pool, "_executor_manager_thread", None)
     pool.shutdown(wait=False, cancel_futures=True)
     for proc in processes:
         if proc.is_alive():
@@ -166,6 +176,10 @@ def _terminate(pool: ProcessPoolExecutor, join_s: float = 5.0) -> None:
         if proc.is_alive():
             proc.kill()
             proc.join(1.0)
+    if result_queue is not None:
+        result_queue._writer.close()
+    if manager is not None:
+        manager.join(join_s)
 
 
 def _ray_map(task, items: list, n: int, setup, address: str) -> Iterator:

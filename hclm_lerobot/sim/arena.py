@@ -3,7 +3,9 @@
 Task-relevant furniture (``table_a``, ``table_b``) are static bodies whose pose the task sets
 per episode through ``model.body_pos``/``body_quat`` (static bodies are re-read by MuJoCo's
 kinematics every step), so an arbitrary global yaw moves them with the rest of the layout.
-Decorative furniture stays where the arena puts it, away from the workspace.
+Decorative furniture stays where the arena puts it, away from the workspace, unless the scene's
+``scenery_follows_layout`` moves the floor and the decorative furniture (:func:`scenery_geoms`)
+with the layout's global transform.
 """
 
 from __future__ import annotations
@@ -97,6 +99,13 @@ def check_arena_name(name: str) -> str:
     if name not in _ARENA_SPECS:
         raise ConfigError(f"unknown arena {name!r}; choose one of {ARENAS}")
     return name
+
+
+def scenery_geoms(name: str) -> tuple[str, ...]:
+    """The geoms a wrist camera sees around the task: the floor and the decorative furniture
+    (the light is directional and straight down, and the sky a vertical gradient: both look the
+    same under any yaw)."""
+    return ("floor", *(decor[0] for decor in _ARENA_SPECS[check_arena_name(name)].decor))
 
 
 def build_arena(name: str, offscreen_hw: tuple[int, int] = (480, 640)) -> mjcf.RootElement:

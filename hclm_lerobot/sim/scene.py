@@ -73,6 +73,11 @@ class SceneConfig:
     # rests on the top. Upright props, grasps (box fingers) and the rod (one capsule, centre of mass on it) are unaffected;
     # the default stays True because every recorded figure and checkpoint ran with it.
     native_ccd: bool = True
+    # The floor and decorative furniture (arena.scenery_geoms) moved with each episode's global layout
+    # transform g (DualRobotScene.set_scenery_transform), so that an arbitrary layout's wrist views
+    # are a nominal layout's: an analysis ablation of what the scenery contributes. False: the
+    # scenery stays in place and an arbitrary layout turns inside it (the task as defined).
+    scenery_follows_layout: bool = False
 
     def __post_init__(self) -> None:
         arena_lib.check_arena_name(self.arena)
@@ -171,6 +176,9 @@ class DualRobotScene:
         self._obstacle_body = self.model.body(arena_lib.OBSTACLE_BODY).id
         self._obstacle_geom = self.model.geom(f"{arena_lib.OBSTACLE_BODY}_geom").id
         self._table_body = {t: self.model.body(t).id for t in arena_lib.TASK_TABLES}
+        self._scenery_geoms = [self.model.geom(g).id for g in arena_lib.scenery_geoms(cfg.arena)]
+        self._scenery_pos0 = self.model.geom_pos[self._scenery_geoms].copy()
+        self._scenery_quat0 = self.model.geom_quat[self._scenery_geoms].copy()
         self.time_s = 0.0
 
     # -- model bookkeeping ---------------------------------------------------------------------
@@ -275,6 +283,31 @@ class DualRobotScene:
         b = self._table_body[table]
         self.model.body_pos[b] = [x, y, 0.0]
         self.model.body_quat[b] = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
+
+    def set_scenery_transform(self, yaw_rad: float, translation_m: Sequence[float]) -> None:
+        """Move the floor and decorative furniture (``arena.scenery_geoms``) from their built pose
+        by the planar transform ``p' = Rz(yaw) p + t``, ``q' = q_z(yaw) ⊗ q`` (``(0, (0, 0))``: back
+        in place; takes effect at the next kinematics pass). The floor stays the plane z = 0.
+
+        Raises:
+            ConfigError: a non-finite yaw or translation, or a translation that is not 2 floats.
+        """
+        t = np.asarray(translation_m, dtype=float)
+        if t.shape != (2,) or not (np.all(np.isfinite(t)) and np.isfinite(yaw_rad)):
+            raise ConfigError(f"scenery transform yaw {yaw_rad!r} rad, translation {translation_m!r} m: "
+                              "finite, with a 2-float translation")
+        c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+        p0 = self._scenery_pos0
+        pos = p0.copy()
+        pos[:, 0] = c * p0[:, 0] - s * p0[:, 1] + t[0]
+        pos[:, 1] = s * p0[:, 0] + c * p0[:, 1] + t[1]
+        turn = np.array([np.cos(yaw_rad / 2), 0.0, 0.0, np.sin(yaw_rad / 2)])
+        for k, g in enumerate(self._scenery_geoms):
+            # The compiler marks a world geom at the origin (or unrotated) as sharing the world's
+            # frame and skips its own pose then: make kinematics read geom_pos/geom_quat.
+            self.model.geom_sameframe[g] = mujoco.mjtSameFrame.mjSAMEFRAME_NONE
+            self.model.geom_pos[g] = pos[k]
+            mujoco.mju_mulQuat(self.model.geom_quat[g], turn, self._scenery_quat0[k])
 
     def table_pose(self, table: str) -> tuple[np.ndarray, np.ndarray]:
         b = self._table_body[table]

@@ -88,6 +88,8 @@ class SessionConfig:
     demo_noise_tau_s: float = 0.5
     # SceneConfig.native_ccd: MuJoCo's native convex collider (default) or libccd (False), see there.
     native_ccd: bool = True
+    # SceneConfig.scenery_follows_layout: the floor and furniture moved with the layout (an ablation), see there.
+    scenery_follows_layout: bool = False
     # Bounds on every waypoint before the WBC (tasks.target_filter).
     target_filter: TargetFilterConfig = field(default_factory=TargetFilterConfig)
 
@@ -129,6 +131,7 @@ class Session:
             arena=self.scenario.arena,
             camera=FisheyeConfig(height=cfg.camera_height, width=cfg.camera_width),
             native_ccd=cfg.native_ccd,
+            scenery_follows_layout=cfg.scenery_follows_layout,
         )
         self.scene = DualRobotScene(scene_cfg)
         self.target_filter = TargetFilter(cfg.target_filter)
