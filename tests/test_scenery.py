@@ -1,5 +1,5 @@
-"""The scenery (floor and decorative furniture) moved with the layout transform: an arbitrary layout
-then looks, to the wrist cameras, like the nominal layout it was turned from."""
+"""The scenery (floor and decorative furniture) and its modes: moved with the layout transform, an
+arbitrary layout looks, to the wrist cameras, like the nominal layout it was turned from."""
 
 import math
 from dataclasses import replace
@@ -13,7 +13,8 @@ from hclm_lerobot.sim import arena as arena_lib
 from hclm_lerobot.sim.camera import FisheyeConfig
 from hclm_lerobot.sim.scene import DualRobotScene, SceneConfig
 from hclm_lerobot.tasks.registry import make_scenario
-from hclm_lerobot.tasks.base import Layout, Orientation, PlanarTransform, Pose
+from hclm_lerobot.tasks.base import Layout, Orientation, PlanarTransform, Pose, sample_transform
+from hclm_lerobot.tasks.session import SCENERY_STREAM, Session, SessionConfig
 
 G = PlanarTransform(2.2, (0.9, -1.3))  # a yaw of 126 degrees and a planar shift, as 'arbitrary' draws them
 
@@ -30,19 +31,18 @@ def _turned(layout: Layout, g: PlanarTransform) -> Layout:
     )
 
 
-def _wrist_views(scene: DualRobotScene, scenario, layout: Layout) -> np.ndarray:
+def _wrist_views(scene: DualRobotScene, scenario, layout: Layout, scenery: PlanarTransform) -> np.ndarray:
+    scene.set_scenery_transform(scenery.yaw_rad, scenery.translation_m)
     scenario.apply_layout(scene, layout)
     return np.stack(scene.render_wrists()).astype(float)
 
 
 @pytest.fixture(scope="module")
-def scenes():
-    cfg = SceneConfig(arena="kitchen", camera=FisheyeConfig(height=48, width=48))
-    return DualRobotScene(cfg), DualRobotScene(replace(cfg, scenery_follows_layout=True))
+def scene():
+    return DualRobotScene(SceneConfig(arena="kitchen", camera=FisheyeConfig(height=48, width=48)))
 
 
-def test_scenery_geoms_move_by_the_layout_transform(scenes):
-    _, scene = scenes
+def test_scenery_geoms_move_by_the_transform(scene):
     names = arena_lib.scenery_geoms("kitchen")
     built = {n: scene.model.geom_pos[scene.model.geom(n).id].copy() for n in names}
     scene.set_scenery_transform(G.yaw_rad, G.translation_m)
@@ -63,15 +63,45 @@ def test_scenery_geoms_move_by_the_layout_transform(scenes):
         scene.set_scenery_transform(0.1, (0.0, 0.0, 0.0))
 
 
-def test_a_turned_layout_looks_nominal_only_when_the_scenery_follows(scenes):
-    fixed, following = scenes
+def test_a_turned_layout_looks_nominal_only_when_the_scenery_turns_with_it(scene):
     scenario = make_scenario("packing")
     nominal = scenario.sample_layout(np.random.default_rng(3), Orientation.NOMINAL)
     turned = _turned(nominal, G)
-    reference = _wrist_views(fixed, scenario, nominal)
-    follow_diff = np.abs(_wrist_views(following, scenario, turned) - reference).mean()
-    fixed_diff = np.abs(_wrist_views(fixed, scenario, turned) - reference).mean()
+    reference = _wrist_views(scene, scenario, nominal, PlanarTransform())
+    follow_diff = np.abs(_wrist_views(scene, scenario, turned, G) - reference).mean()
+    fixed_diff = np.abs(_wrist_views(scene, scenario, turned, PlanarTransform()) - reference).mean()
     assert follow_diff < 0.5, follow_diff  # grey levels of 255: the same picture up to rounding
     assert fixed_diff > 10 * max(follow_diff, 0.2), (fixed_diff, follow_diff)
-    # A nominal layout (identity transform) puts the scenery back where the arena builds it.
-    np.testing.assert_allclose(_wrist_views(following, scenario, nominal), reference, atol=1e-9)
+    np.testing.assert_allclose(_wrist_views(scene, scenario, nominal, PlanarTransform()), reference, atol=1e-9)
+
+
+def test_inverse_transform_undoes_the_transform():
+    points = np.random.default_rng(0).normal(size=(5, 3))
+    for g in (G, PlanarTransform(-3.0, (-1.4, 0.2)), PlanarTransform()):
+        np.testing.assert_allclose(g.inverse().point(g.point(points)), points, atol=1e-12)
+        np.testing.assert_allclose(g.point(g.inverse().point(points)), points, atol=1e-12)
+        assert math.isclose(g.inverse().yaw(g.yaw(0.3)), 0.3, abs_tol=1e-12)
+
+
+def test_session_scenery_modes_keep_the_layouts():
+    """fixed: identity; layout: the layout's g; random: its own draw from the episode seed's stream.
+    The layouts (robots, tables, props) are the same in all three."""
+    session = Session(SessionConfig(task="packing", orientation="arbitrary", locomotion="ideal", render_cameras=False))
+    wall = session.scene.model.geom("wall_n").id
+    wall_built = session.scene.model.geom_pos[wall].copy()
+    layouts, transforms = {}, {}
+    for mode in ("fixed", "layout", "random"):
+        session.config = replace(session.config, scenery=mode)
+        session.reset(seed=7)
+        layouts[mode], transforms[mode] = session.layout, session.scenery_transform
+        np.testing.assert_allclose(session.scene.data.geom_xpos[wall][:2], transforms[mode].point(wall_built)[:2],
+                                   atol=1e-9)  # fmt: skip
+    assert transforms["fixed"] == PlanarTransform()
+    assert transforms["layout"] == layouts["layout"].transform != PlanarTransform()
+    h = sample_transform(np.random.default_rng([7, SCENERY_STREAM]), Orientation.ARBITRARY)
+    assert transforms["random"] == h.inverse()
+    assert transforms["random"] != transforms["layout"]
+    for mode in ("layout", "random"):
+        assert layouts[mode].base_xy_yaw == layouts["fixed"].base_xy_yaw and layouts[mode].tables == layouts["fixed"].tables
+    with pytest.raises(ConfigError, match="unknown scenery"):
+        SessionConfig(scenery="garden")

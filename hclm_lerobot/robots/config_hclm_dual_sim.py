@@ -38,6 +38,8 @@ class HCLMDualSimConfig(RobotConfig):
     qp_fallback: str | None = None  # WBCConfig.qp_fallback: "hold" | "relax"; None: the controller's default
     # Execution noise on expert-driven episodes [m] (DART; tasks.session): recorded actions stay clean.
     demo_noise_m: float = 0.0
+    # Where each episode puts the floor and furniture: "fixed" | "layout" | "random" (tasks.base.Scenery).
+    scenery: str = "fixed"
     # Start episode k (seed + k) when lerobot-record announces "Recording episode k" (its only
     # per-episode signal; see HCLMDualSim's docstring).
     reset_on_record_announcement: bool = True
@@ -69,6 +71,7 @@ class HCLMDualSimConfig(RobotConfig):
             render_cameras=self.render_cameras,
             admittance=self.admittance,
             demo_noise_m=self.demo_noise_m,
+            scenery=self.scenery,
             wbc=wbc_config(self.qp_fallback),
         )
 

@@ -117,6 +117,7 @@ class RecorderConfig:
     lowpass_cutoff_hz: float = LOWPASS_CUTOFF_HZ
     demo_noise_m: float = 0.0  # DART execution noise [m] (tasks.session); the actions stay the expert's
     qp_fallback: str | None = None  # WBCConfig.qp_fallback; None: the controller's default
+    scenery: str = "fixed"  # where each episode puts the floor and furniture (tasks.base.Scenery)
     resume: bool = False  # continue the recording at ``root`` (repaired first) instead of creating one
 
     def __post_init__(self) -> None:
@@ -169,6 +170,7 @@ class RecorderConfig:
             reset_on_record_announcement=False,
             demo_noise_m=self.demo_noise_m,
             qp_fallback=self.qp_fallback,
+            scenery=self.scenery,
         )
 
     def lowpass(self, fps: int) -> LowPassConfig:

@@ -51,6 +51,15 @@ def add_sim_options(parser: argparse.ArgumentParser) -> None:
                        help="legged (the trained Go2 walking policy, default) or ideal (bases follow the commanded twist exactly)")
 
 
+def add_scenery_option(parser: argparse.ArgumentParser) -> None:
+    """``--scenery``: where each episode puts the floor and furniture (``tasks.base.Scenery``)."""
+    group = parser.add_argument_group("simulation")
+    group.add_argument("--scenery", default="fixed", type=str.lower, choices=("fixed", "layout", "random"),
+                       help="fixed (the arena's, default), layout (moved with an arbitrary layout's transform, so it "
+                            "looks nominal to the wrist cameras: an ablation) or random (a random yaw and shift per "
+                            "episode, drawn from its seed: varied surroundings) (SessionConfig.scenery)")
+
+
 def add_controller_options(parser: argparse.ArgumentParser) -> None:
     """``--qp-fallback``: the whole-body controller's options a user picks (``WBCConfig``)."""
     group = parser.add_argument_group("whole-body controller")

@@ -38,6 +38,7 @@ from hclm_lerobot.scripts._cli import (
     add_controller_options,
     add_json_option,
     add_parallel_options,
+    add_scenery_option,
     add_sim_options,
     emit,
     progress,
@@ -66,9 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rerun", type=Path, default=None, help="write a rerun recording (.rrd) of all trials")
     p.add_argument("--no-native-ccd", dest="native_ccd", action="store_false",
                    help="collide convex pairs with libccd instead of MuJoCo's native collider (SceneConfig.native_ccd)")
-    p.add_argument("--scenery-follows-layout", action="store_true",
-                   help="move the floor and furniture with each trial's layout transform, so arbitrary layouts "
-                        "look like nominal ones to the wrist cameras (an ablation; SceneConfig.scenery_follows_layout)")
+    add_scenery_option(p)
     add_sim_options(p)
     add_controller_options(p)
     add_parallel_options(p)
@@ -150,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
             render_cameras=controller.needs_images or args.rerun is not None,
             wbc=wbc,
             native_ccd=args.native_ccd,
-            scenery_follows_layout=args.scenery_follows_layout,
+            scenery=args.scenery,
         ),
         policy=args.policy, latency_ms=args.latency_ms, device=args.device, n_action_steps=args.n_action_steps,
         num_action_samples=args.samples, max_steps=args.max_steps,
@@ -205,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
         "latency_ms": args.latency_ms,
         "qp_fallback": wbc.qp_fallback,
         "native_ccd": args.native_ccd,
-        "scenery_follows_layout": args.scenery_follows_layout,
+        "scenery": args.scenery,
         "qp_failures": sum((r.events or {}).get("qp_failures", 0) for r in results),
         "qp_band_released": sum((r.events or {}).get("qp_band_released", 0) for r in results),
         "qp_relaxed": sum((r.events or {}).get("qp_relaxed", 0) for r in results),

@@ -22,7 +22,14 @@ import sys
 from pathlib import Path
 
 from hclm_lerobot.errors import HclmError
-from hclm_lerobot.scripts._cli import add_controller_options, add_json_option, add_parallel_options, add_sim_options, emit
+from hclm_lerobot.scripts._cli import (
+    add_controller_options,
+    add_json_option,
+    add_parallel_options,
+    add_scenery_option,
+    add_sim_options,
+    emit,
+)
 
 INTERRUPTED_EXIT_CODE = 130  # the shell's convention for SIGINT
 
@@ -49,6 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="DART: execution noise on the expert's approaches [m, per-axis std]; actions stay the expert's")
     p.add_argument("--push-to-hub", action="store_true", help="upload the dataset with LeRobotDataset.push_to_hub()")
     add_sim_options(p)
+    add_scenery_option(p)
     add_controller_options(p)
     add_parallel_options(p)
     add_json_option(p)
@@ -87,6 +95,7 @@ def main(argv: list[str] | None = None) -> int:
             push_to_hub=args.push_to_hub,
             demo_noise_m=args.demo_noise_m,
             qp_fallback=args.qp_fallback,
+            scenery=args.scenery,
         )
     except HclmError as exc:
         parser.error(str(exc))
@@ -96,7 +105,8 @@ def main(argv: list[str] | None = None) -> int:
 # Options a resumed recording takes from its journal; given explicitly they must agree with it.
 _STORED = {"task": "task", "repo_id": "repo_id", "orientation": "orientation", "seed": "seed", "video": "use_videos",
            "camera_size": "camera_size", "locomotion": "locomotion", "keep_failures": "keep_failures",
-           "max_steps": "max_steps", "demo_noise_m": "demo_noise_m", "qp_fallback": "qp_fallback"}
+           "max_steps": "max_steps", "demo_noise_m": "demo_noise_m", "qp_fallback": "qp_fallback",
+           "scenery": "scenery"}
 
 
 def _resumed_config(parser, args, config_cls):
@@ -106,8 +116,8 @@ def _resumed_config(parser, args, config_cls):
     stored = load_journal(args.root)["config"]
     for opt, key in _STORED.items():
         given = getattr(args, opt)
-        if given != parser.get_default(opt) and given != stored[key]:
-            raise HclmError(f"--{opt.replace('_', '-')} {given} differs from the resumed recording's {stored[key]!r} "
+        if given != parser.get_default(opt) and given != stored.get(key, parser.get_default(opt)):
+            raise HclmError(f"--{opt.replace('_', '-')} {given} differs from the resumed recording's {stored.get(key)!r} "
                             f"({args.root}); leave it out with --resume")
     if args.no_images and stored["use_images"]:
         raise HclmError(f"--no-images differs from the resumed recording at {args.root}; leave it out with --resume")

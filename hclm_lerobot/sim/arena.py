@@ -3,9 +3,9 @@
 Task-relevant furniture (``table_a``, ``table_b``) are static bodies whose pose the task sets
 per episode through ``model.body_pos``/``body_quat`` (static bodies are re-read by MuJoCo's
 kinematics every step), so an arbitrary global yaw moves them with the rest of the layout.
-Decorative furniture stays where the arena puts it, away from the workspace, unless the scene's
-``scenery_follows_layout`` moves the floor and the decorative furniture (:func:`scenery_geoms`)
-with the layout's global transform.
+Decorative furniture stays where the arena puts it, away from the workspace, unless the session's
+scenery mode (``tasks.base.Scenery``) moves the floor and the decorative furniture
+(:func:`scenery_geoms`).
 """
 
 from __future__ import annotations

@@ -73,11 +73,6 @@ class SceneConfig:
     # rests on the top. Upright props, grasps (box fingers) and the rod (one capsule, centre of mass on it) are unaffected;
     # the default stays True because every recorded figure and checkpoint ran with it.
     native_ccd: bool = True
-    # The floor and decorative furniture (arena.scenery_geoms) moved with each episode's global layout
-    # transform g (DualRobotScene.set_scenery_transform), so that an arbitrary layout's wrist views
-    # are a nominal layout's: an analysis ablation of what the scenery contributes. False: the
-    # scenery stays in place and an arbitrary layout turns inside it (the task as defined).
-    scenery_follows_layout: bool = False
 
     def __post_init__(self) -> None:
         arena_lib.check_arena_name(self.arena)

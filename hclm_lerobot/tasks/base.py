@@ -10,6 +10,14 @@ Orientation ``nominal`` randomises placements within stated ranges around a nomi
 ``arbitrary`` further applies one global rigid transform ``g`` — a yaw uniform in [−π, π) and a
 planar translation uniform in ``±ARBITRARY_TRANSLATION_M`` — to the whole layout (robots,
 tables, props, targets).
+
+The scenery (the arena's floor and decorative furniture) is placed per episode by a
+:class:`Scenery` mode: ``fixed`` (where the arena builds it: an arbitrary layout turns and shifts
+inside it, the task as defined), ``layout`` (moved with the layout's ``g``: an arbitrary layout
+then looks like a nominal one to the wrist cameras, an ablation) or ``random`` (moved by ``h⁻¹``,
+``h`` drawn like an arbitrary ``g`` from the episode seed's own stream: the layout then sits in the
+scenery as an arbitrary one does, while the layouts themselves are those of ``fixed``;
+demonstrations in varied surroundings).
 """
 
 from __future__ import annotations
@@ -82,6 +90,37 @@ class PlanarTransform:
 
     def quat(self, q: np.ndarray) -> np.ndarray:
         return quat_mul(quat_from_yaw(self.yaw_rad), q)
+
+    def inverse(self) -> "PlanarTransform":
+        """``g⁻¹``: ``p = Rz(−yaw) (p' − t)``, i.e. yaw ``−yaw`` and translation ``−Rz(−yaw) t``."""
+        c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
+        tx, ty = self.translation_m
+        return PlanarTransform(-self.yaw_rad, (-(c * tx + s * ty), -(-s * tx + c * ty)))
+
+
+class Scenery(str, Enum):
+    """Where each episode puts the scenery (module docstring)."""
+
+    FIXED = "fixed"
+    LAYOUT = "layout"
+    RANDOM = "random"
+
+    @classmethod
+    def parse(cls, value: "str | Scenery") -> "Scenery":
+        try:
+            return cls(value.value if isinstance(value, cls) else str(value).lower())
+        except ValueError as exc:
+            raise ConfigError(f"unknown scenery {value!r}; choose one of {[s.value for s in cls]}") from exc
+
+
+def scenery_transform(mode: Scenery, layout_transform: "PlanarTransform", rng: np.random.Generator) -> "PlanarTransform":
+    """The scenery's transform for one episode: identity (fixed), the layout's ``g`` (layout), or
+    ``h⁻¹`` with ``h`` drawn from ``rng`` as :func:`sample_transform` draws an arbitrary ``g`` (random)."""
+    if mode is Scenery.FIXED:
+        return PlanarTransform()
+    if mode is Scenery.LAYOUT:
+        return layout_transform
+    return sample_transform(rng, Orientation.ARBITRARY).inverse()
 
 
 def sample_transform(rng: np.random.Generator, orientation: Orientation) -> PlanarTransform:

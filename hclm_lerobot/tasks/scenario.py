@@ -75,10 +75,7 @@ class Scenario(ABC):
 
     # -- shared mechanics ----------------------------------------------------------------------
     def apply_layout(self, scene: DualRobotScene, layout: Layout) -> None:
-        """Place robots, tables and props; the scenery moves with ``layout.transform`` where the
-        scene's ``scenery_follows_layout`` says so, and is in its built place otherwise."""
-        g = layout.transform if scene.config.scenery_follows_layout else None
-        scene.set_scenery_transform(g.yaw_rad if g else 0.0, g.translation_m if g else (0.0, 0.0))
+        """Place robots, tables and props (the scenery is the session's: ``Session.reset``)."""
         scene.reset(layout.base_xy_yaw)
         for table, (x, y, yaw) in layout.tables.items():
             scene.set_table_pose(table, x, y, yaw)

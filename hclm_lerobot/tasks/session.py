@@ -35,7 +35,7 @@ from hclm_lerobot.errors import ConfigError, SimulationError
 from hclm_lerobot.geometry import CanonicalFrame
 from hclm_lerobot.sim.camera import FisheyeConfig
 from hclm_lerobot.sim.scene import DualRobotScene, SceneConfig
-from hclm_lerobot.tasks.base import Orientation, Outcome
+from hclm_lerobot.tasks.base import Orientation, Outcome, Scenery, scenery_transform
 from hclm_lerobot.tasks.registry import make_scenario
 from hclm_lerobot.tasks.target_filter import SHOULDER_BODY, TargetFilter, TargetFilterConfig
 from hclm_lerobot.wbc.controller import EETargets, TickInfo, WBCConfig, WholeBodyController, validate_targets
@@ -44,6 +44,7 @@ from hclm_lerobot.wbc.locomotion import LocomotionMode
 LEGGED_EXPERT_TIME_SCALE = 1.4
 POLICY_SUCCESS_HOLD_S = 1.0  # a non-expert episode succeeds once the success test held this long [s]
 DEMO_NOISE_STREAM = 0xDA27  # second seed word of the demonstration-noise generator
+SCENERY_STREAM = 0x5CE7  # second seed word of the scenery generator (Scenery.RANDOM)
 
 
 def wbc_config(qp_fallback: str | None = None) -> WBCConfig:
@@ -88,8 +89,8 @@ class SessionConfig:
     demo_noise_tau_s: float = 0.5
     # SceneConfig.native_ccd: MuJoCo's native convex collider (default) or libccd (False), see there.
     native_ccd: bool = True
-    # SceneConfig.scenery_follows_layout: the floor and furniture moved with the layout (an ablation), see there.
-    scenery_follows_layout: bool = False
+    # Where each episode puts the floor and furniture: "fixed" | "layout" | "random" (tasks.base.Scenery).
+    scenery: str = "fixed"
     # Bounds on every waypoint before the WBC (tasks.target_filter).
     target_filter: TargetFilterConfig = field(default_factory=TargetFilterConfig)
 
@@ -102,6 +103,7 @@ class SessionConfig:
             raise ConfigError(f"{self.demo_noise_tau_s=} must be > 0 s.")
         make_scenario(self.task)  # validates the name
         Orientation.parse(self.orientation)
+        Scenery.parse(self.scenery)
         LocomotionMode.parse(self.locomotion)
         FisheyeConfig(height=self.camera_height, width=self.camera_width)
 
@@ -131,7 +133,6 @@ class Session:
             arena=self.scenario.arena,
             camera=FisheyeConfig(height=cfg.camera_height, width=cfg.camera_width),
             native_ccd=cfg.native_ccd,
-            scenery_follows_layout=cfg.scenery_follows_layout,
         )
         self.scene = DualRobotScene(scene_cfg)
         self.target_filter = TargetFilter(cfg.target_filter)
@@ -182,6 +183,11 @@ class Session:
             self._rng = np.random.default_rng(seed)
             self.episode_seed = seed
         self.layout = self.scenario.sample_layout(self._rng, self.orientation)
+        self.scenery_transform = scenery_transform(
+            Scenery.parse(self.config.scenery), self.layout.transform,
+            np.random.default_rng([self.episode_seed, SCENERY_STREAM]),
+        )
+        self.scene.set_scenery_transform(self.scenery_transform.yaw_rad, self.scenery_transform.translation_m)
         self.scenario.apply_layout(self.scene, self.layout)
         if self.controller is None:
             self.controller = WholeBodyController(self.scene, self.wbc_config)
