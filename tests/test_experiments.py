@@ -95,6 +95,11 @@ def test_table1_rerun_reuses_data_and_policies(table1_quick):
     assert ckpt.stat().st_mtime_ns == mtime
     assert all(c["num_action_samples"] == 2 for c in res["cells"]) and all(c["num_action_samples"] == 8 for c in first["cells"])  # the default
     assert res["demos"] == first["demos"]
+    # the recording's own summary is kept beside its data and reported again
+    kept_record = json.loads((out / "data" / "carrying_record.json").read_text())
+    assert kept_record["argv"][:2] == ["--task", "carrying"] and "--until-kept" in kept_record["argv"]
+    assert res["recordings"]["carrying"] == first["recordings"]["carrying"] == kept_record["result"]
+    assert kept_record["result"]["episodes_recorded"] == first["demos"]["carrying"]
     assert all(c["train_wall_s"] < 1.0 for c in res["cells"]), res["cells"]
     assert len(res["cells"]) == 4
     # every evaluation is kept beside its checkpoint; the same command again takes it back unevaluated
@@ -361,13 +366,16 @@ def test_table1_privileged_runs_each_scenarios_state_recipe(monkeypatch, tmp_pat
 def test_table1_options_override_the_recipe(monkeypatch, tmp_path):
     calls = _table1_commands(monkeypatch, tmp_path, "--tasks", "packing", "--frames", "W", "--down-dims", "64,128",
                              "--step-embed-dim", "32", "--n-obs-steps", "4", "--train-steps", "100", "--train-seeds", "3",
-                             "--demos", "4", "--trials", "2", "--qp-fallback", "relax", "--locomotion", "ideal")
+                             "--demos", "4", "--trials", "2", "--qp-fallback", "relax", "--locomotion", "ideal",
+                             "--scenery", "random")
     (train,) = [argv for cmd, argv in calls if cmd == "train"]
     assert _flag(train, "--policy.down_dims") == "[64,128]" and _flag(train, "--policy.diffusion_step_embed_dim") == "32"
     assert _flag(train, "--policy.n_obs_steps") == "4" and _flag(train, "--steps") == "100" and _flag(train, "--seed") == "3"
     assert _flag(train, "--policy.scheduler_warmup_steps") == "10"  # min(500, steps // 10)
     (record,) = [argv for cmd, argv in calls if cmd == "record"]
     assert _flag(record, "--until-kept") == "4" and _flag(record, "--episodes") == "5"
+    assert _flag(record, "--scenery") == "random"  # the demonstrations' scenery; the evaluations keep the arena's
+    assert not any("--scenery" in argv for cmd, argv in calls if cmd == "eval")
     for cmd, argv in calls:
         if cmd != "train":  # the controller options reach the recording and the evaluations
             assert _flag(argv, "--qp-fallback") == "relax" and _flag(argv, "--locomotion") == "ideal"

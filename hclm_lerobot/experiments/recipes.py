@@ -7,9 +7,9 @@ images over the observation window and both robots' EE poses and grippers, nothi
 :data:`PRIVILEGED_RECIPES` instead: the state-only ablation of §2.2, whose policy reads the props'
 and goals' exact poses (``use_images=False``, ``use_env_state=True``) and no image.
 
-Shared by every recipe: 50 kept legged DART demonstrations at σ = 0.015 m (nominal orientation),
-the wide U-Net ``down_dims (128, 256)`` with a 64-wide step embedding, batch 64, learning rate
-2·10⁻⁴ with a cosine schedule and ``min(500, steps / 10)`` warm-up steps, the ``sample`` target, EMA
+Shared by every recipe: 50 kept legged DART demonstrations at σ = 0.015 m (nominal orientation,
+the arena's scenery), the wide U-Net ``down_dims (128, 256)`` with a 64-wide step embedding,
+batch 64, learning rate 2·10⁻⁴ with a cosine schedule and ``min(500, steps / 10)`` warm-up steps, the ``sample`` target, EMA
 weights, training in memory on the CPU, 20 evaluation trials per cell from seed 1000.
 
 Image recipes (§2.1): 8 000 steps, a 2-step window, the policy's default wrist encoder
@@ -31,6 +31,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 from hclm_lerobot.errors import ConfigError
+from hclm_lerobot.tasks.base import Scenery
 
 __all__ = ["PRIVILEGED_RECIPES", "TABLE1_EVAL_SEED_OFFSET", "TABLE1_RECIPES", "TABLE1_TRIALS", "Table1Recipe", "recipe_for"]
 
@@ -59,6 +60,9 @@ class Table1Recipe:
     use_ema: bool = True
     use_images: bool = True
     use_env_state: bool = False
+    # Where the demonstrations' floor and furniture are (tasks.base.Scenery; hclm-record --scenery):
+    # "fixed" (the arena's) or "random" (a random yaw and shift per episode). Evaluations: always fixed.
+    scenery: str = "fixed"
 
     def __post_init__(self) -> None:
         for name in ("demos", "train_steps", "n_obs_steps", "step_embed_dim", "batch_size"):
@@ -78,6 +82,7 @@ class Table1Recipe:
             raise ConfigError(f"Table1Recipe.lr={self.lr!r} must be > 0.")
         if self.prediction_type not in ("epsilon", "sample"):
             raise ConfigError(f"Table1Recipe.prediction_type={self.prediction_type!r} must be 'epsilon' or 'sample'.")
+        Scenery.parse(self.scenery)
         if not (self.use_images or self.use_env_state):
             raise ConfigError("Table1Recipe: a policy needs images or the environment state (both are off).")
 
@@ -108,7 +113,8 @@ class Table1Recipe:
     def record_argv(self) -> list[str]:
         """The recipe as ``hclm-record`` options (the demonstrations; ``--episodes`` caps the attempts)."""
         return ["--episodes", str(demo_attempts(self.demos)), "--until-kept", str(self.demos),
-                "--demo-noise-m", str(self.demo_noise_m), *([] if self.use_images else ["--no-images", "--no-video"])]
+                "--demo-noise-m", str(self.demo_noise_m), "--scenery", self.scenery,
+                *([] if self.use_images else ["--no-images", "--no-video"])]
 
 
 def demo_attempts(demos: int) -> int:

@@ -163,14 +163,18 @@ def table_markdown(cells: list[dict], tasks: tuple[str, ...]) -> str:
 def run(study: Table1Study) -> dict:
     """Record, train and evaluate every scenario; ``table1.md`` and ``table1.json``."""
     out = study.output_dir
-    cells, demos = [], {}
+    cells, demos, recordings = [], {}, {}
     for task in study.tasks:
         root = out / "data" / task
+        summary_json = out / "data" / f"{task}_record.json"  # hclm-record's summary, kept beside its data
         if not (study.reuse_data and (root / "meta" / "info.json").is_file()):
-            demos[task] = run_command("hclm_lerobot.scripts.record", record_argv(study, task, root),
-                                      threads=study.threads).get("episodes_recorded")
+            argv = record_argv(study, task, root)
+            record = run_command("hclm_lerobot.scripts.record", argv, threads=study.threads)
+            write_json(summary_json, {"argv": argv, "result": record})
+            demos[task] = record.get("episodes_recorded")
         else:
             demos[task] = json.loads((root / "meta" / "info.json").read_text())["total_episodes"]
+        recordings[task] = json.loads(summary_json.read_text())["result"] if summary_json.is_file() else None
         recipe = study.recipe(task)
         jobs = [(frame, s) for frame in study.frames for s in recipe.seeds(frame)]
         at_once = study.options.side_by_side(len(jobs))
@@ -182,7 +186,7 @@ def run(study: Table1Study) -> dict:
     (out / "table1.md").write_text(table + "\n")
     print(table, file=sys.stderr)
     summary = {"experiment": "table1", "cells": cells, "table_markdown": table, "locomotion": study.options.locomotion,
-               "demos": demos, "privileged": study.privileged,
+               "demos": demos, "recordings": recordings, "privileged": study.privileged,
                "trials": {t: {f: study.eval_trials(t, f) for f in study.frames} for t in study.tasks}, "seed": study.seed,
                "recipes": {task: asdict(study.recipe(task)) for task in study.tasks}}
     write_json(out / "table1.json", summary)

@@ -91,6 +91,9 @@ def _add_table1(s: argparse.ArgumentParser) -> None:
     recipe.add_argument("--down-dims", type=_int_list, default=None, help="U-Net stage widths, e.g. 128,256")
     recipe.add_argument("--step-embed-dim", type=positive_int, default=None, help="diffusion-step embedding width")
     recipe.add_argument("--n-obs-steps", type=positive_int, default=None, help="observation frames per inference")
+    recipe.add_argument("--scenery", type=str.lower, choices=("fixed", "random", "layout"), default=None,
+                        help="the demonstrations' floor and furniture (hclm-record --scenery; the evaluations keep "
+                             "the arena's)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -148,7 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 _RECIPE_FLAGS = ("demos", "demo_noise_m", "train_steps", "train_seeds", "batch_size", "lr", "down_dims",
-                 "step_embed_dim", "n_obs_steps")
+                 "step_embed_dim", "n_obs_steps", "scenery")
 
 
 def study(args: argparse.Namespace):
