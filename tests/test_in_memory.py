@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
@@ -243,10 +244,32 @@ def test_hclm_train_runs_data_parallel_through_accelerate(video_root, tmp_path):
             "--policy.vision_cnn_strides=[2,2]", "--policy.spatial_softmax_num_keypoints=8",
             "--policy.resize_shape=[24,24]", "--policy.horizon=8", "--policy.n_action_steps=4",
             "--policy.num_inference_steps=2", "--policy.num_action_samples=1"]
-    proc = subprocess.run(argv, capture_output=True, text=True, timeout=600,
-                          env={**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"})
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    assert "Effective batch size: 2 x 2 = 4" in proc.stderr, proc.stderr[-3000:]
-    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True, env={**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"})
+    try:
+        out, err = proc.communicate(timeout=300)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        _, err = proc.communicate()
+        pytest.fail(f"hclm-train --num-processes 2 did not end in 300 s; its last output:\n{err[-3000:]}")
+    assert proc.returncode == 0, err[-3000:]
+    assert "Effective batch size: 2 x 2 = 4" in err, err[-3000:]
+    result = json.loads(out.strip().splitlines()[-1])
     assert result["num_processes"] == 2 and result["checkpoint"] == str(out_dir / "checkpoints" / "last" / "pretrained_model")
     assert (out_dir / "checkpoints" / "000002" / "pretrained_model" / "model.safetensors").is_file()
+
+
+def test_a_one_process_training_returns_from_end_training():
+    """The rank exit applies to data-parallel runs only: a one-process ``end_training`` returns,
+    and the block restores ``Accelerator.end_training``."""
+    from accelerate import Accelerator
+
+    from hclm_lerobot.scripts._lerobot_train_rank import exit_at_end_of_distributed_training
+
+    original = Accelerator.end_training
+    with exit_at_end_of_distributed_training():
+        assert Accelerator.end_training is not original
+        accelerator = Accelerator(cpu=True)
+        assert accelerator.num_processes == 1
+        accelerator.end_training()
+    assert Accelerator.end_training is original

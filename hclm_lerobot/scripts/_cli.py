@@ -18,6 +18,7 @@ import json
 import sys
 from typing import Any
 
+from hclm_lerobot.tasks.base import Scenery
 from hclm_lerobot.viz.progress import progress
 
 __all__ = ["add_controller_options", "add_json_option", "add_parallel_options", "add_sim_options", "emit", "positive_int", "progress",
@@ -54,7 +55,7 @@ def add_sim_options(parser: argparse.ArgumentParser) -> None:
 def add_scenery_option(parser: argparse.ArgumentParser) -> None:
     """``--scenery``: where each episode puts the floor and furniture (``tasks.base.Scenery``)."""
     group = parser.add_argument_group("simulation")
-    group.add_argument("--scenery", default="fixed", type=str.lower, choices=("fixed", "layout", "random"),
+    group.add_argument("--scenery", default="fixed", type=str.lower, choices=Scenery.values(),
                        help="fixed (the arena's, default), layout (moved with an arbitrary layout's transform, so it "
                             "looks nominal to the wrist cameras: an ablation) or random (a random yaw and shift per "
                             "episode, drawn from its seed: varied surroundings) (SessionConfig.scenery)")

@@ -86,5 +86,7 @@ def train(cfg: Any) -> None:
 
 
 if __name__ == "__main__":
-    with in_memory_training():
+    from hclm_lerobot.scripts._lerobot_train_rank import exit_at_end_of_distributed_training
+
+    with in_memory_training(), exit_at_end_of_distributed_training():
         lerobot_train.main()

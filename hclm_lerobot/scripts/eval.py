@@ -44,6 +44,7 @@ from hclm_lerobot.scripts._cli import (
     progress,
     wbc_config,
 )
+from hclm_lerobot.tasks.base import Orientation
 
 EXPERT = "expert"
 DEFAULT_CAMERA_SIZE = 128  # [px], as recorded by default
@@ -52,7 +53,7 @@ DEFAULT_CAMERA_SIZE = 128  # [px], as recorded by default
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hclm-eval", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", required=True, help="handover_kitchen, handover_warehouse, carrying or packing")
-    p.add_argument("--orientation", choices=("nominal", "arbitrary"), default="nominal")
+    p.add_argument("--orientation", choices=Orientation.values(), default="nominal")
     p.add_argument("--frame", type=str.upper, choices=("BW", "W"), default=None, help="policy frame (default: the policy's; BW for the expert)")
     p.add_argument("--policy", default=EXPERT, help="'expert' or a checkpoint folder")
     p.add_argument("--trials", type=int, default=20, help="number of trials (trial k: seed SEED + k)")

@@ -39,6 +39,7 @@ from hclm_lerobot.scripts._cli import (
     emit,
     positive_int,
 )
+from hclm_lerobot.tasks.base import Orientation, Scenery
 
 STUDIES = ("table1", "push", "obstacle", "compliance", "latency", "openloop", "umi")
 
@@ -91,7 +92,7 @@ def _add_table1(s: argparse.ArgumentParser) -> None:
     recipe.add_argument("--down-dims", type=_int_list, default=None, help="U-Net stage widths, e.g. 128,256")
     recipe.add_argument("--step-embed-dim", type=positive_int, default=None, help="diffusion-step embedding width")
     recipe.add_argument("--n-obs-steps", type=positive_int, default=None, help="observation frames per inference")
-    recipe.add_argument("--scenery", type=str.lower, choices=("fixed", "random", "layout"), default=None,
+    recipe.add_argument("--scenery", type=str.lower, choices=Scenery.values(), default=None,
                         help="the demonstrations' floor and furniture (hclm-record --scenery; the evaluations keep "
                              "the arena's)")
 
@@ -126,7 +127,7 @@ def build_parser() -> argparse.ArgumentParser:
         if name == "latency":
             s.add_argument("--policy", type=Path, required=True, help="hclm_diffusion checkpoint (pretrained_model folder)")
             s.add_argument("--task", default="carrying")
-            s.add_argument("--orientation", choices=("nominal", "arbitrary"), default="nominal")
+            s.add_argument("--orientation", choices=Orientation.values(), default="nominal")
             s.add_argument("--latencies", type=_float_list, default=(0.0, 100.0, 200.0, 300.0, 400.0, 600.0),
                            help="comma-separated latencies [ms]")
             s.add_argument("--trials", type=positive_int, default=10)

@@ -17,8 +17,10 @@ The same training, with data loading about 70-80x faster on CPU (docs/RESULTS.md
 (:mod:`hclm_lerobot.datasets.in_memory`).
 ``--num-processes N`` (N > 1) runs the training data-parallel through LeRobot's own route,
 ``accelerate launch --multi_gpu --num_processes N`` (torchrun; on ``--policy.device=cpu`` the
-ranks join over gloo): each rank trains on ``--batch_size`` samples, so one step sees N times
-as many; ``--in-memory`` works the same (each rank holds its own copy).
+ranks join over gloo, on a free port): each rank trains on ``--batch_size`` samples, so one step
+sees N times as many; ``--in-memory`` works the same (each rank holds its own copy). A rank ends
+its process once training has ended (:mod:`hclm_lerobot.scripts._lerobot_train_rank`: gloo's
+process-group teardown can deadlock on the GIL).
 
 Example:
     hclm-train --dataset.repo_id=local/handover --dataset.root=data/handover \\
@@ -38,6 +40,7 @@ from hclm_lerobot.scripts._cli import emit, positive_int
 
 LEROBOT_TRAIN_MODULE = "lerobot.scripts.lerobot_train"
 IN_MEMORY_TRAIN_MODULE = "hclm_lerobot.scripts._lerobot_train_in_memory"
+RANK_TRAIN_MODULE = "hclm_lerobot.scripts._lerobot_train_rank"  # lerobot-train as one data-parallel rank
 DEFAULTS: tuple[tuple[str, str], ...] = (
     ("--policy.type", "hclm_diffusion"),
     ("--policy.discover_packages_path", "hclm_lerobot"),
@@ -67,11 +70,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def launch_prefix(num_processes: int) -> list[str]:
     """The interpreter arguments before ``-m MODULE``: none for one process, else ``accelerate
-    launch`` with ``num_processes`` data-parallel ranks on this machine (no mixed precision)."""
+    launch`` with ``num_processes`` data-parallel ranks on this machine (no mixed precision; the
+    rendezvous on a free port, so that two trainings side by side do not meet on one)."""
     if num_processes == 1:
         return []
     return ["-m", "accelerate.commands.launch", "--multi_gpu", "--num_processes", str(num_processes),
-            "--num_machines", "1", "--mixed_precision", "no", "--dynamo_backend", "no"]
+            "--num_machines", "1", "--main_process_port", "0", "--mixed_precision", "no", "--dynamo_backend", "no"]
 
 
 def _given(flag: str, args: list[str]) -> str | None:
@@ -149,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
     problem = preflight(args)
     if problem is not None:
         parser.error(problem)
-    module = IN_MEMORY_TRAIN_MODULE if ours.in_memory else LEROBOT_TRAIN_MODULE
+    module = IN_MEMORY_TRAIN_MODULE if ours.in_memory else RANK_TRAIN_MODULE if ours.num_processes > 1 else LEROBOT_TRAIN_MODULE
     cmd = [sys.executable, *launch_prefix(ours.num_processes), "-m", module, *args]
     print(f"hclm-train: {shlex.join(cmd)}", file=sys.stderr, flush=True)
     start = time.perf_counter()

@@ -30,22 +30,16 @@ from typing import NamedTuple
 
 import numpy as np
 
+from hclm_lerobot.choices import Choice
 from hclm_lerobot.errors import ConfigError
 from hclm_lerobot.geometry import quat_from_yaw, quat_mul, slerp
 
 ARBITRARY_TRANSLATION_M = 1.5
 
 
-class Orientation(str, Enum):
+class Orientation(Choice):
     NOMINAL = "nominal"
     ARBITRARY = "arbitrary"
-
-    @classmethod
-    def parse(cls, value: "str | Orientation") -> "Orientation":
-        try:
-            return cls(value.value if isinstance(value, cls) else str(value).lower())
-        except ValueError as exc:
-            raise ConfigError(f"unknown orientation {value!r}; choose one of {[o.value for o in cls]}") from exc
 
 
 class FailureReason(str, Enum):
@@ -98,19 +92,12 @@ class PlanarTransform:
         return PlanarTransform(-self.yaw_rad, (-(c * tx + s * ty), -(-s * tx + c * ty)))
 
 
-class Scenery(str, Enum):
+class Scenery(Choice):
     """Where each episode puts the scenery (module docstring)."""
 
     FIXED = "fixed"
     LAYOUT = "layout"
     RANDOM = "random"
-
-    @classmethod
-    def parse(cls, value: "str | Scenery") -> "Scenery":
-        try:
-            return cls(value.value if isinstance(value, cls) else str(value).lower())
-        except ValueError as exc:
-            raise ConfigError(f"unknown scenery {value!r}; choose one of {[s.value for s in cls]}") from exc
 
 
 def scenery_transform(mode: Scenery, layout_transform: "PlanarTransform", rng: np.random.Generator) -> "PlanarTransform":
