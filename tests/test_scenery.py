@@ -105,3 +105,19 @@ def test_session_scenery_modes_keep_the_layouts():
         assert layouts[mode].base_xy_yaw == layouts["fixed"].base_xy_yaw and layouts[mode].tables == layouts["fixed"].tables
     with pytest.raises(ConfigError, match="unknown scenery"):
         SessionConfig(scenery="garden")
+
+
+def test_lerobot_eval_env_takes_the_scenery():
+    """``--env.scenery`` reaches the env's session: a ``layout`` env moves the scenery by each
+    episode's layout transform; an unknown name fails at config time."""
+    from hclm_lerobot.envs.config_hclm_env import HCLMEnvConfig
+    from hclm_lerobot.envs.hclm_env import HCLMEnv
+
+    config = HCLMEnvConfig(task="packing", orientation="arbitrary", scenery="layout", locomotion="ideal", use_images=False)
+    assert config.gym_kwargs["scenery"] == "layout"
+    env = HCLMEnv(**config.gym_kwargs)
+    env.reset(seed=3)
+    assert env.session.scenery_transform == env.session.layout.transform != PlanarTransform()
+    env.close()
+    with pytest.raises(ConfigError, match="unknown scenery 'garden'"):
+        HCLMEnvConfig(task="packing", scenery="garden")

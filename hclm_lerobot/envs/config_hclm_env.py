@@ -24,6 +24,8 @@ class HCLMEnvConfig(EnvConfig):
     observations and reads actions in it. ``use_images=false`` skips rendering the wrist cameras
     (for state-only policies). ``episode_length`` [steps] defaults to the task's time limit.
     ``qp_fallback`` is the whole-body controller's ``WBCConfig.qp_fallback`` (None: its default).
+    ``scenery`` places the floor and furniture per episode (``tasks.base.Scenery``: fixed, layout
+    or random; ``SessionConfig.scenery``).
     """
 
     task: str | None = "handover_kitchen"
@@ -31,6 +33,7 @@ class HCLMEnvConfig(EnvConfig):
     orientation: str = "nominal"
     frame: str = "BW"
     locomotion: str = "legged"
+    scenery: str = "fixed"
     camera_height: int = 128
     camera_width: int = 128
     use_images: bool = True
@@ -54,6 +57,7 @@ class HCLMEnvConfig(EnvConfig):
             task=self.task,
             orientation=self.orientation,
             locomotion=self.locomotion,
+            scenery=self.scenery,
             camera_height=self.camera_height,
             camera_width=self.camera_width,
         )  # validates the names and the camera size
@@ -85,6 +89,7 @@ class HCLMEnvConfig(EnvConfig):
             "orientation": self.orientation,
             "frame": self.frame,
             "locomotion": self.locomotion,
+            "scenery": self.scenery,
             "camera_height": self.camera_height,
             "camera_width": self.camera_width,
             "use_images": self.use_images,
