@@ -6,7 +6,7 @@
    (``lerobot.scripts.lerobot_train.train`` with a ``TrainPipelineConfig``; the same code as
    ``hclm-train`` / ``lerobot-train``).
 3. **Evaluate** the checkpoint in closed loop on fresh seeds
-   (:class:`~hclm_lerobot.rollout.evaluation.AsyncChunkPolicy` + ``run_trial``; the same code as ``hclm-eval``).
+   (:class:`~hclm_lerobot.rollout.chunk_policy.AsyncChunkPolicy` + ``run_trial``; the same code as ``hclm-eval``).
 
 To stay cheap the policy is the privileged low-dimensional one (``use_images=False,
 use_env_state=True``: it sees both EE poses, the grippers and the task's object poses, no
@@ -40,7 +40,8 @@ from lerobot.configs.train import TrainPipelineConfig
 from lerobot.scripts.lerobot_train import train
 
 from hclm_lerobot.policies.hclm_diffusion import HCLMDiffusionConfig
-from hclm_lerobot.rollout.evaluation import AsyncChunkPolicy, run_trial
+from hclm_lerobot.rollout.chunk_policy import AsyncChunkPolicy
+from hclm_lerobot.rollout.evaluation import run_trial
 from hclm_lerobot.rollout.recorder import Recorder, RecorderConfig
 from hclm_lerobot.tasks.session import Session, SessionConfig
 

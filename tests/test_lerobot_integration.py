@@ -33,7 +33,7 @@ from hclm_lerobot.datasets import schema
 from hclm_lerobot.datasets.policy_frame import EE_SIGN_REFERENCE, PolicyFrame
 from hclm_lerobot.geometry import CanonicalFrame
 from hclm_lerobot.envs import HCLMEnvConfig
-from hclm_lerobot.rollout.evaluation import ChunkSchedule, latency_steps
+from hclm_lerobot.rollout.chunk_schedule import ChunkSchedule, latency_steps
 from hclm_lerobot.errors import ActionError, ConfigError
 from hclm_lerobot.robots import HCLMDualSim, HCLMDualSimConfig, connected_robot
 from hclm_lerobot.teleoperators import HCLMExpert, HCLMExpertConfig

@@ -177,3 +177,22 @@ def test_ray_runs_the_same_episodes_as_local_jobs(capsys):
     local, ray_run = _eval(capsys, "--jobs", "2"), _eval(capsys, "--jobs", "2", "--ray-address", "local")
     assert ray_run["ray_address"] == "local"
     _same_trials(local, ray_run)
+
+
+def test_an_expert_evaluation_worker_imports_neither_torch_nor_lerobot():
+    """A ``--jobs`` worker of an expert evaluation builds its session without the policy stack, so its
+    start-up is the simulator's and controller's alone (torch and LeRobot load for a checkpoint only)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from hclm_lerobot.rollout.evaluation import EvalSpec, eval_trial, make_eval_worker\n"
+        "from hclm_lerobot.tasks.session import SessionConfig\n"
+        "w = make_eval_worker(EvalSpec(SessionConfig(task='carrying'), max_steps=2))\n"
+        "r = eval_trial(w, 0)\n"
+        "w.close()\n"
+        "print(r.result.steps, sorted(m for m in ('torch', 'lerobot') if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True)
+    assert out.stdout.split("\n")[-2] == "2 []", out.stdout + out.stderr[-2000:]

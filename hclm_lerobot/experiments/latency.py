@@ -15,7 +15,7 @@ from pathlib import Path
 
 from hclm_lerobot.errors import ConfigError
 from hclm_lerobot.experiments.common import QUICK_EVAL_MAX_STEPS, RunOptions, run_command, write_json
-from hclm_lerobot.rollout.evaluation import POLICY_PERIOD_MS
+from hclm_lerobot.rollout.chunk_schedule import POLICY_PERIOD_MS
 from hclm_lerobot.viz import plots
 
 __all__ = ["LatencyStudy", "max_tolerated_latency", "run"]

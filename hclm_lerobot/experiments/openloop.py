@@ -19,7 +19,7 @@ from lerobot.datasets.factory import resolve_delta_timestamps
 from hclm_lerobot.datasets.schema import GRIPPER_INDICES, POS_SLICES
 from hclm_lerobot.errors import ConfigError
 from hclm_lerobot.experiments.common import write_json
-from hclm_lerobot.rollout.evaluation import AsyncChunkPolicy
+from hclm_lerobot.rollout.chunk_policy import AsyncChunkPolicy
 
 __all__ = ["OpenLoopStudy", "open_loop_errors", "run"]
 

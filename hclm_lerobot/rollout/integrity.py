@@ -12,6 +12,7 @@ that hides the missing file).
   and each processor ``state_file`` (the normalisers' statistics) exist and are complete
   safetensors files: ``8 + n + max(data_offsets end) == file size``, where the first 8 bytes hold
   the header length ``n`` (little-endian u64) and the header is the JSON of every tensor's offsets.
+* :func:`resolve_checkpoint`: the ``pretrained_model`` folder a path names (``ConfigError`` if none).
 """
 
 from __future__ import annotations
@@ -20,9 +21,9 @@ import json
 import struct
 from pathlib import Path
 
-from hclm_lerobot.errors import CheckpointError, DatasetError
+from hclm_lerobot.errors import CheckpointError, ConfigError, DatasetError
 
-__all__ = ["check_checkpoint", "check_dataset", "check_safetensors"]
+__all__ = ["check_checkpoint", "check_dataset", "check_safetensors", "resolve_checkpoint"]
 
 PROCESSOR_FILES = ("policy_preprocessor.json", "policy_postprocessor.json")
 
@@ -119,3 +120,15 @@ def check_checkpoint(path: str | Path) -> None:
         for step in processor.get("steps", []):
             if step.get("state_file"):
                 check_safetensors(path / step["state_file"], f"{step.get('registry_name', 'processor')} statistics", fix)
+
+
+def resolve_checkpoint(path: str | Path) -> Path:
+    """A ``pretrained_model`` folder from itself, a checkpoint folder or a training output folder."""
+    p = Path(path)
+    for candidate in (p, p / "pretrained_model", p / "checkpoints" / "last" / "pretrained_model"):
+        if (candidate / "config.json").is_file() and (candidate / "model.safetensors").is_file():
+            return candidate
+    raise ConfigError(
+        f"{str(path)!r} is not a policy checkpoint: expected a folder with config.json and model.safetensors "
+        "(e.g. OUTPUT_DIR/checkpoints/last/pretrained_model), or 'expert'."
+    )

@@ -94,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.camera_size is not None and args.camera_size < 8:
         parser.error(f"--camera-size must be >= 8 px, got {args.camera_size}")
 
-    from hclm_lerobot.rollout.evaluation import AsyncChunkPolicy, EvalSpec, EvalWorker, ExpertController, eval_trial, latency_steps
+    from hclm_lerobot.rollout.evaluation import EvalSpec, EvalWorker, ExpertController, eval_trial, latency_steps
     from hclm_lerobot.rollout.evaluation import make_eval_worker
     from hclm_lerobot.rollout.parallel import ordered_map, worker_count
     from hclm_lerobot.tasks.session import SessionConfig
@@ -121,6 +121,8 @@ def main(argv: list[str] | None = None) -> int:
             controller = ExpertController()
             frame = args.frame or "BW"
         else:
+            from hclm_lerobot.rollout.chunk_policy import AsyncChunkPolicy  # torch and LeRobot: a policy's eval only
+
             controller = AsyncChunkPolicy(
                 args.policy,
                 latency_ms=args.latency_ms,
