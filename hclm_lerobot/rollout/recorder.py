@@ -24,6 +24,9 @@ episode in progress only; a Ctrl+C or SIGTERM that comes while an episode is bei
 back until it is committed. ``RecorderConfig(resume=True)`` (``hclm-record --resume``) repairs a
 root left by a killed run (:func:`~hclm_lerobot.rollout.journal.repair`) and continues with the next
 seed. One writer per root: a second one gets a ``LockError`` (:mod:`~hclm_lerobot.rollout.locks`).
+
+The episode workers (:class:`RecordWorker`) import LeRobot's robot and teleoperator classes only,
+not its dataset stack (torch, ``datasets``), which the writing process alone loads.
 """
 
 from __future__ import annotations
@@ -40,7 +43,6 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
-from lerobot.datasets import LeRobotDataset
 from tqdm import tqdm
 
 from hclm_lerobot.datasets.policy_frame import CAMERA_NAMES, POSE_DIM, pack_state, unpack_state
@@ -387,6 +389,8 @@ class Recorder:
         ``push_to_hub()`` only after a complete recording with at least one frame. A
         KeyboardInterrupt (Ctrl+C or SIGTERM) is re-raised after the last finished episode is committed.
         """
+        from lerobot.datasets import LeRobotDataset  # this process writes; the episode workers do not need it
+
         cfg, summary = self.cfg, self.summary
         fps = summary.fps = policy_rate_hz()
         lowpass = cfg.lowpass(fps)
