@@ -66,7 +66,7 @@ def _hold(wbc: WBCConfig, force_n: float = 0.0, settle_s: float = 1.0, after_s: 
 
 
 def test_servo_lead_removes_most_of_the_standing_ee_sway():
-    """The k_v/k_p lead on the arm servos: the standing gait no longer shakes the EE by ~1 cm."""
+    """The k_v/k_p lead on the arm servos: the standing gait sways the held EE by under 5 mm, less than half the sway without it."""
     with_lead, _ = _hold(WBCConfig(servo_velocity_lead=True))
     without, _ = _hold(WBCConfig(servo_velocity_lead=False))
     assert with_lead < 0.005
