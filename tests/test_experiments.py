@@ -324,8 +324,11 @@ def test_table1_runs_each_scenarios_image_recipe_by_default(monkeypatch, tmp_pat
             assert "--in-memory" in argv
     records = [argv for cmd, argv in calls if cmd == "record"]
     assert len(records) == 4 and not any("--no-images" in a or "--no-video" in a for a in records)
+    sceneries = {_flag(a, "--task"): _flag(a, "--scenery") for a in records}
+    assert sceneries == {"carrying": "fixed", "packing": "random", "handover_kitchen": "fixed", "handover_warehouse": "fixed"}
     evals = [argv for cmd, argv in calls if cmd == "eval"]
     assert len(evals) == 2 * len(trains)
+    assert not any("--scenery" in a for a in evals)  # every evaluation in the arena's own scenery
     assert {(_flag(a, "--frame"), _flag(a, "--trials")) for a in evals} == {("BW", "20"), ("W", "10")}
     assert {_flag(a, "--seed") for a in evals} == {"1000"}
     calls = _table1_commands(monkeypatch, tmp_path, "--trials", "3")  # --trials sets every cell
@@ -367,14 +370,14 @@ def test_table1_options_override_the_recipe(monkeypatch, tmp_path):
     calls = _table1_commands(monkeypatch, tmp_path, "--tasks", "packing", "--frames", "W", "--down-dims", "64,128",
                              "--step-embed-dim", "32", "--n-obs-steps", "4", "--train-steps", "100", "--train-seeds", "3",
                              "--demos", "4", "--trials", "2", "--qp-fallback", "relax", "--locomotion", "ideal",
-                             "--scenery", "random")
+                             "--scenery", "fixed")
     (train,) = [argv for cmd, argv in calls if cmd == "train"]
     assert _flag(train, "--policy.down_dims") == "[64,128]" and _flag(train, "--policy.diffusion_step_embed_dim") == "32"
     assert _flag(train, "--policy.n_obs_steps") == "4" and _flag(train, "--steps") == "100" and _flag(train, "--seed") == "3"
     assert _flag(train, "--policy.scheduler_warmup_steps") == "10"  # min(500, steps // 10)
     (record,) = [argv for cmd, argv in calls if cmd == "record"]
     assert _flag(record, "--until-kept") == "4" and _flag(record, "--episodes") == "5"
-    assert _flag(record, "--scenery") == "random"  # the demonstrations' scenery; the evaluations keep the arena's
+    assert _flag(record, "--scenery") == "fixed"  # packing's recipe records in random scenery; the evaluations keep the arena's
     assert not any("--scenery" in argv for cmd, argv in calls if cmd == "eval")
     for cmd, argv in calls:
         if cmd != "train":  # the controller options reach the recording and the evaluations

@@ -15,7 +15,11 @@ weights, training in memory on the CPU, 20 evaluation trials per cell from seed 
 Image recipes (§2.1): 8 000 steps, a 2-step window, the policy's default wrist encoder
 (:mod:`hclm_lerobot.policies.hclm_diffusion.vision`); BW trained with seeds 0 and 1, both
 reported; W trained once and evaluated on 10 trials per cell (enough to show its collapse under
-the arbitrary orientation, a failing W trial runs to the time limit).
+the arbitrary orientation, a failing W trial runs to the time limit). Packing records its
+demonstrations with the scenery (floor, furniture) moved by a random yaw and shift per episode
+(``scenery="random"``): with the arena's fixed scenery its image BW policy learns the scenery's pose
+and collapses under the arbitrary orientation (1/20, 2/20), with random scenery it holds (13/20,
+14/20; §2.1). The other scenarios record in the arena's scenery.
 
 Privileged recipes (§2.2, §2.4 says why each choice is what it is):
 
@@ -129,7 +133,7 @@ def demo_attempts(demos: int) -> int:
 _IMAGE = Table1Recipe(source="docs/RESULTS.md §2.1", train_seeds=(0, 1), w_train_seeds=(0,), w_trials=10)
 TABLE1_RECIPES: dict[str, Table1Recipe] = {
     "carrying": _IMAGE,
-    "packing": _IMAGE,
+    "packing": replace(_IMAGE, scenery="random"),
     "handover_kitchen": _IMAGE,
     "handover_warehouse": _IMAGE,
 }

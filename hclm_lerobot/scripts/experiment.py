@@ -93,8 +93,8 @@ def _add_table1(s: argparse.ArgumentParser) -> None:
     recipe.add_argument("--step-embed-dim", type=positive_int, default=None, help="diffusion-step embedding width")
     recipe.add_argument("--n-obs-steps", type=positive_int, default=None, help="observation frames per inference")
     recipe.add_argument("--scenery", type=str.lower, choices=Scenery.values(), default=None,
-                        help="the demonstrations' floor and furniture (hclm-record --scenery; the evaluations keep "
-                             "the arena's)")
+                        help="the demonstrations' floor and furniture (hclm-record --scenery; default: the recipe's, "
+                             "random for packing, fixed for the others; the evaluations keep the arena's)")
 
 
 def build_parser() -> argparse.ArgumentParser:
