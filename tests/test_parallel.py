@@ -179,20 +179,37 @@ def test_ray_runs_the_same_episodes_as_local_jobs(capsys):
     _same_trials(local, ray_run)
 
 
-def test_an_expert_evaluation_worker_imports_neither_torch_nor_lerobot():
+_PROBE = """
+import sys
+from functools import partial
+
+from hclm_lerobot.rollout.evaluation import EvalSpec, eval_trial, make_eval_worker
+from hclm_lerobot.rollout.parallel import ordered_map
+from hclm_lerobot.tasks.session import SessionConfig
+
+
+def trial_and_modules(worker, seed):
+    run = eval_trial(worker, seed)
+    return run.result.steps, sorted(m for m in ("torch", "lerobot") if m in sys.modules)
+
+
+if __name__ == "__main__":
+    setup = partial(make_eval_worker, EvalSpec(SessionConfig(task="carrying"), max_steps=2))
+    print(list(ordered_map(trial_and_modules, [0, 1], jobs=2, setup=setup)))
+"""
+
+
+def test_an_expert_evaluation_worker_imports_neither_torch_nor_lerobot(tmp_path):
     """A ``--jobs`` worker of an expert evaluation builds its session without the policy stack, so its
-    start-up is the simulator's and controller's alone (torch and LeRobot load for a checkpoint only)."""
+    start-up is the simulator's and controller's alone (torch and LeRobot load for a checkpoint only),
+    and it exits without nanobind reporting leaked solver instances."""
     import subprocess
     import sys
 
-    code = (
-        "import sys\n"
-        "from hclm_lerobot.rollout.evaluation import EvalSpec, eval_trial, make_eval_worker\n"
-        "from hclm_lerobot.tasks.session import SessionConfig\n"
-        "w = make_eval_worker(EvalSpec(SessionConfig(task='carrying'), max_steps=2))\n"
-        "r = eval_trial(w, 0)\n"
-        "w.close()\n"
-        "print(r.result.steps, sorted(m for m in ('torch', 'lerobot') if m in sys.modules))\n"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True)
-    assert out.stdout.split("\n")[-2] == "2 []", out.stdout + out.stderr[-2000:]
+    probe = tmp_path / "probe_worker.py"
+    probe.write_text(_PROBE)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), os.environ.get("PYTHONPATH", "")])}
+    out = subprocess.run([sys.executable, str(probe)], capture_output=True, text=True, timeout=300, check=True,
+                         env=env, cwd=tmp_path)
+    assert out.stdout.strip().splitlines()[-1] == "[(2, []), (2, [])]", out.stdout + out.stderr[-2000:]
+    assert "leaked" not in out.stderr, out.stderr[-2000:]

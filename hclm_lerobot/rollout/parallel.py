@@ -20,9 +20,11 @@ of them over picklable arguments (dataclass configs).
 
 from __future__ import annotations
 
+import gc
 import itertools
 import multiprocessing
 import os
+import sys
 import threading
 import time
 from collections import deque
@@ -83,14 +85,20 @@ def _exit_with_parent(poll_s: float = 1.0) -> None:
 def _init_worker(setup: Callable[[], Any], threads: int) -> None:
     global _STATE
     _exit_with_parent()
-    try:
-        import torch
-
-        torch.set_num_threads(threads)
-    except ImportError:  # pragma: no cover - torch is a dependency
-        pass
     _STATE = setup()
-    multiprocessing.util.Finalize(None, _close, args=(_STATE,), exitpriority=10)
+    if "torch" in sys.modules:  # a policy's worker (an expert's never imports torch); OMP_NUM_THREADS is set too
+        sys.modules["torch"].set_num_threads(threads)
+    multiprocessing.util.Finalize(None, _close_worker_state, exitpriority=10)
+
+
+def _close_worker_state() -> None:
+    """Close the worker's state and free it before the interpreter tears its extension modules down
+    (a state still referenced then makes nanobind-bound solvers report leaked instances)."""
+    global _STATE
+    state, _STATE = _STATE, None
+    _close(state)
+    del state
+    gc.collect()
 
 
 def _run_in_worker(task: Callable[[Any, T], R], item: T) -> R:

@@ -12,10 +12,14 @@ with ``R = R_w_b``, ``v_local = Rᵀ v_b`` and ``ω_local = Rᵀ ω_b``, so
 from __future__ import annotations
 
 import math
+import warnings
 from typing import NamedTuple
 
 import numpy as np
-import placo
+
+with warnings.catch_warnings():  # placo imports hppfcl, whose package warns on import that it is renamed coal
+    warnings.filterwarnings("ignore", message="Please update your 'hppfcl' imports", category=DeprecationWarning)
+    import placo
 
 from hclm_lerobot.errors import GeometryError
 from hclm_lerobot.geometry import check_quat, matrix_to_quat, quat_to_matrix
