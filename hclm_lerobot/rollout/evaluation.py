@@ -20,12 +20,9 @@ import numpy as np
 
 from hclm_lerobot.datasets.policy_frame import WorldTargets
 from hclm_lerobot.errors import SimulationError
-from hclm_lerobot.rollout.chunk_schedule import ChunkSchedule, latency_steps
-from hclm_lerobot.rollout.integrity import resolve_checkpoint
 from hclm_lerobot.tasks.session import Session, SessionConfig
 
 __all__ = [
-    "ChunkSchedule",
     "Controller",
     "EvalSpec",
     "EvalWorker",
@@ -34,9 +31,7 @@ __all__ = [
     "TrialResult",
     "TrialRun",
     "eval_trial",
-    "latency_steps",
     "make_eval_worker",
-    "resolve_checkpoint",
     "run_trial",
 ]
 

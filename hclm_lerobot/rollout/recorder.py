@@ -26,7 +26,8 @@ root left by a killed run (:func:`~hclm_lerobot.rollout.journal.repair`) and con
 seed. One writer per root: a second one gets a ``LockError`` (:mod:`~hclm_lerobot.rollout.locks`).
 
 The episode workers (:class:`RecordWorker`) import LeRobot's robot and teleoperator classes only,
-not its dataset stack (torch, ``datasets``), which the writing process alone loads.
+not its dataset stack (``lerobot.datasets``, Hugging Face ``datasets``), which the writing process
+alone loads.
 """
 
 from __future__ import annotations

@@ -94,7 +94,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.camera_size is not None and args.camera_size < 8:
         parser.error(f"--camera-size must be >= 8 px, got {args.camera_size}")
 
-    from hclm_lerobot.rollout.evaluation import EvalSpec, EvalWorker, ExpertController, eval_trial, latency_steps
+    from hclm_lerobot.rollout.chunk_schedule import latency_steps
+    from hclm_lerobot.rollout.evaluation import EvalSpec, EvalWorker, ExpertController, eval_trial
     from hclm_lerobot.rollout.evaluation import make_eval_worker
     from hclm_lerobot.rollout.parallel import ordered_map, worker_count
     from hclm_lerobot.tasks.session import SessionConfig
