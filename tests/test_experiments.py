@@ -310,7 +310,8 @@ def _by_task(trains):
 def test_table1_runs_each_scenarios_image_recipe_by_default(monkeypatch, tmp_path):
     """Without tuning options every scenario records with both wrist cameras and trains the image
     policy (no environment state): BW with training seeds 0 and 1, 20 trials per cell; W once,
-    10 trials per cell (experiments/recipes.py, docs/RESULTS.md §2.1)."""
+    10 trials per cell; the handovers with an 8-step window whose last 2 steps carry the images,
+    14 000 steps (experiments/recipes.py, docs/RESULTS.md §2.1)."""
     calls = _table1_commands(monkeypatch, tmp_path)
     trains = [argv for cmd, argv in calls if cmd == "train"]
     by_task = _by_task(trains)
@@ -319,7 +320,12 @@ def test_table1_runs_each_scenarios_image_recipe_by_default(monkeypatch, tmp_pat
         assert sorted((_flag(a, "--frame"), _flag(a, "--seed")) for a in argvs) == [("BW", "0"), ("BW", "1"), ("W", "0")], task
         for argv in argvs:
             assert _flag(argv, "--policy.use_images") == "true" and _flag(argv, "--policy.use_env_state") == "false"
-            assert _flag(argv, "--steps") == "8000" and _flag(argv, "--policy.n_obs_steps") == "2"
+            steps, n_obs, n_img = ("14000", "8", "2") if task.startswith("handover") else ("8000", "2", None)
+            assert _flag(argv, "--steps") == steps and _flag(argv, "--policy.n_obs_steps") == n_obs
+            if n_img is None:
+                assert not any(a.startswith("--policy.image_obs_steps") for a in argv)
+            else:
+                assert _flag(argv, "--policy.image_obs_steps") == n_img
             assert _flag(argv, "--policy.down_dims") == "[128,256]" and _flag(argv, "--batch_size") == "64"
             assert "--in-memory" in argv
     records = [argv for cmd, argv in calls if cmd == "record"]
@@ -368,12 +374,13 @@ def test_table1_privileged_runs_each_scenarios_state_recipe(monkeypatch, tmp_pat
 
 def test_table1_options_override_the_recipe(monkeypatch, tmp_path):
     calls = _table1_commands(monkeypatch, tmp_path, "--tasks", "packing", "--frames", "W", "--down-dims", "64,128",
-                             "--step-embed-dim", "32", "--n-obs-steps", "4", "--train-steps", "100", "--train-seeds", "3",
+                             "--step-embed-dim", "32", "--n-obs-steps", "4", "--image-obs-steps", "3", "--train-steps", "100", "--train-seeds", "3",
                              "--demos", "4", "--trials", "2", "--qp-fallback", "relax", "--locomotion", "ideal",
                              "--scenery", "fixed")
     (train,) = [argv for cmd, argv in calls if cmd == "train"]
     assert _flag(train, "--policy.down_dims") == "[64,128]" and _flag(train, "--policy.diffusion_step_embed_dim") == "32"
     assert _flag(train, "--policy.n_obs_steps") == "4" and _flag(train, "--steps") == "100" and _flag(train, "--seed") == "3"
+    assert _flag(train, "--policy.image_obs_steps") == "3"
     assert _flag(train, "--policy.scheduler_warmup_steps") == "10"  # min(500, steps // 10)
     (record,) = [argv for cmd, argv in calls if cmd == "record"]
     assert _flag(record, "--until-kept") == "4" and _flag(record, "--episodes") == "5"
@@ -390,8 +397,9 @@ def test_table1_options_override_the_recipe(monkeypatch, tmp_path):
                 ["--train-seeds", "-1"], ["--train-seeds", "x"]):
         with pytest.raises(SystemExit):
             cli.build_parser().parse_args(["table1", *bad])
-    with pytest.raises(SystemExit):  # a recipe value the recipe rejects: before anything runs
-        cli.main(["table1", "--output-dir", str(tmp_path), "--lr", "-1"])
+    for bad in (["--lr", "-1"], ["--n-obs-steps", "2", "--image-obs-steps", "3"]):
+        with pytest.raises(SystemExit):  # a recipe value the recipe rejects: before anything runs
+            cli.main(["table1", "--output-dir", str(tmp_path), *bad])
     with pytest.raises(SystemExit):
         cli.main(["table1", "--output-dir", str(tmp_path), "--tasks", "juggling"])
 

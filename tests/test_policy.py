@@ -248,6 +248,8 @@ def test_registered_and_found_by_naming_convention():
         {"ema_power": 0.0},
         {"ema_max_decay": 1.0},
         {"num_action_samples": 0},
+        {"image_obs_steps": 0},
+        {"image_obs_steps": 3},  # > n_obs_steps
     ],
 )
 def test_invalid_config_raises(kwargs):
@@ -375,6 +377,41 @@ def test_image_policy_trains_and_acts(meta, batch):
     action = post(policy.select_action(pre(_current_observation(batch, 0))))
     assert action.squeeze(0).shape == (16,)
     _assert_valid_actions(action)
+
+
+def test_images_at_the_last_image_obs_steps_only(dataset_root, meta):
+    """n_obs_steps 3, image_obs_steps 1: the conditioning is the three states followed by each
+    camera's encoding of the latest image alone (computed here from the encoders directly), the
+    earlier images do not move it, and the policy trains and acts."""
+    cfg, policy, pre, post = _policy_and_processors(meta, use_images=True, n_obs_steps=3, image_obs_steps=1)
+    assert cfg.image_steps == 1
+    ds = LeRobotDataset("local/hclm_tiny", root=dataset_root, delta_timestamps=resolve_delta_timestamps(cfg, meta))
+    raw = next(iter(torch.utils.data.DataLoader(ds, batch_size=4, shuffle=False)))
+    batch = pre(dict(raw))
+    batch[OBS_IMAGES] = torch.stack([batch[key] for key in cfg.image_features], dim=-4)
+    model = policy.diffusion
+    model.eval()
+    with torch.no_grad():
+        cond = model._prepare_global_conditioning(batch)
+        images = batch[OBS_IMAGES][:, -1]  # (B, n_cameras, C, H, W)
+        expected = torch.cat(
+            [batch[schema.OBS_STATE].flatten(start_dim=1)] + [enc(images[:, i]) for i, enc in enumerate(model.rgb_encoder)], dim=-1
+        )
+        torch.testing.assert_close(cond, expected)
+        earlier = dict(batch)
+        earlier[OBS_IMAGES] = batch[OBS_IMAGES].clone()
+        earlier[OBS_IMAGES][:, :-1] = torch.rand_like(earlier[OBS_IMAGES][:, :-1])
+        torch.testing.assert_close(model._prepare_global_conditioning(earlier), cond)
+        latest = dict(batch)
+        latest[OBS_IMAGES] = batch[OBS_IMAGES].clone()
+        latest[OBS_IMAGES][:, -1] = torch.rand_like(latest[OBS_IMAGES][:, -1])
+        assert not torch.allclose(model._prepare_global_conditioning(latest), cond)
+    assert cond.shape[1] == 3 * 16 + 2 * model.rgb_encoder[0].feature_dim
+    losses = _train(policy, pre, {k: v for k, v in raw.items() if isinstance(v, torch.Tensor)}, steps=2)
+    assert np.all(np.isfinite(losses))
+    policy.reset()
+    obs = {k: v[0, -1] for k, v in raw.items() if k.startswith("observation.") and not k.endswith("_is_pad")}
+    _assert_valid_actions(post(policy.select_action(pre(obs))))
 
 
 def test_world_frame_policy_normalises_with_world_statistics(meta, batch):

@@ -13,7 +13,9 @@ batch 64, learning rate 2·10⁻⁴ with a cosine schedule and ``min(500, steps 
 weights, training in memory on the CPU, 20 evaluation trials per cell from seed 1000.
 
 Image recipes (§2.1): 8 000 steps, a 2-step window, the policy's default wrist encoder
-(:mod:`hclm_lerobot.policies.hclm_diffusion.vision`); BW trained with seeds 0 and 1, both
+(:mod:`hclm_lerobot.policies.hclm_diffusion.vision`); the handovers 14 000 steps and an 8-step
+window of EE poses whose last 2 steps carry the wrist images (``image_obs_steps``: the window the
+privileged handover needed, at the encoder cost of the 2-step one); BW trained with seeds 0 and 1, both
 reported; W trained once and evaluated on 10 trials per cell (enough to show its collapse under
 the arbitrary orientation, a failing W trial runs to the time limit). Packing records its
 demonstrations with the scenery (floor, furniture) moved by a random yaw and shift per episode
@@ -53,6 +55,7 @@ class Table1Recipe:
     demo_noise_m: float = 0.015  # DART execution noise on the expert's approaches [m, per-axis std]
     train_steps: int = 8000
     n_obs_steps: int = 2
+    image_obs_steps: int | None = None  # the wrist images at the last this many steps (None: every step)
     down_dims: tuple[int, ...] = (128, 256)
     step_embed_dim: int = 64
     train_seeds: tuple[int, ...] = (0,)  # BW trainings (and W's unless w_train_seeds)
@@ -78,6 +81,8 @@ class Table1Recipe:
             seeds = getattr(self, name)
             if seeds is not None and (not seeds or len(set(seeds)) != len(seeds)):
                 raise ConfigError(f"Table1Recipe.{name}={seeds!r}: give one or more distinct seeds.")
+        if self.image_obs_steps is not None and not 1 <= self.image_obs_steps <= self.n_obs_steps:
+            raise ConfigError(f"Table1Recipe.image_obs_steps={self.image_obs_steps!r} must lie in [1, n_obs_steps={self.n_obs_steps}].")
         if self.w_trials is not None and self.w_trials < 1:
             raise ConfigError(f"Table1Recipe.w_trials={self.w_trials!r} must be >= 1 (or None: the study's trials).")
         if not self.demo_noise_m >= 0:
@@ -107,6 +112,7 @@ class Table1Recipe:
             f"--save_freq={self.train_steps}",
             f"--policy.use_images={flag[self.use_images]}", f"--policy.use_env_state={flag[self.use_env_state]}",
             f"--policy.n_obs_steps={self.n_obs_steps}",
+            *([f"--policy.image_obs_steps={self.image_obs_steps}"] if self.image_obs_steps is not None else []),
             f"--policy.down_dims=[{','.join(map(str, self.down_dims))}]",
             f"--policy.diffusion_step_embed_dim={self.step_embed_dim}",
             f"--policy.scheduler_warmup_steps={self.warmup_steps}",
@@ -131,11 +137,12 @@ def demo_attempts(demos: int) -> int:
 
 
 _IMAGE = Table1Recipe(source="docs/RESULTS.md §2.1", train_seeds=(0, 1), w_train_seeds=(0,), w_trials=10)
+_IMAGE_HANDOVER = replace(_IMAGE, train_steps=14000, n_obs_steps=8, image_obs_steps=2)
 TABLE1_RECIPES: dict[str, Table1Recipe] = {
     "carrying": _IMAGE,
     "packing": replace(_IMAGE, scenery="random"),
-    "handover_kitchen": _IMAGE,
-    "handover_warehouse": _IMAGE,
+    "handover_kitchen": _IMAGE_HANDOVER,
+    "handover_warehouse": _IMAGE_HANDOVER,
 }
 
 _PRIVILEGED = Table1Recipe(source="docs/RESULTS.md §2.2", use_images=False, use_env_state=True)

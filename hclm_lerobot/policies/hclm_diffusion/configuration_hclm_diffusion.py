@@ -48,6 +48,11 @@ class HCLMDiffusionConfig(DiffusionConfig):
 
     # Inputs / output structure. At 20 Hz: 0.1 s of history, 0.8 s predicted, 0.4 s executed.
     n_obs_steps: int = 2
+    # The wrist images condition the U-Net at the last image_obs_steps of the n_obs_steps window
+    # (None: at every step); the EE poses (and any environment state) at every step. The encoder's
+    # cost grows with the images it encodes, so a long window of poses with a short one of images
+    # costs about what the short window does (HCLMDiffusionModel._prepare_global_conditioning).
+    image_obs_steps: int | None = None
     horizon: int = 16
     n_action_steps: int = 8
     # Frames at each episode end not used to start a training sample; None: the diffusion-policy
@@ -127,6 +132,8 @@ class HCLMDiffusionConfig(DiffusionConfig):
             raise ConfigError(f"{self.relative_position_scale_m=} must be a positive length [m].")
         if self.n_obs_steps < 1:
             raise ConfigError(f"{self.n_obs_steps=} must be >= 1.")
+        if self.image_obs_steps is not None and not 1 <= self.image_obs_steps <= self.n_obs_steps:
+            raise ConfigError(f"{self.image_obs_steps=} must lie in [1, {self.n_obs_steps=}] (or be None: every step).")
         if self.n_action_steps < 1:
             raise ConfigError(f"{self.n_action_steps=} must be >= 1.")
         if self.n_action_steps > self.horizon:
@@ -181,6 +188,12 @@ class HCLMDiffusionConfig(DiffusionConfig):
             raise ConfigError(str(e)) from e
         finally:
             self.vision_backbone = backbone
+
+    @property
+    def image_steps(self) -> int:
+        """How many of the latest observation steps the wrist images are encoded at (``image_obs_steps``
+        or, when None, ``n_obs_steps``)."""
+        return self.n_obs_steps if self.image_obs_steps is None else self.image_obs_steps
 
     @property
     def image_features(self) -> dict[str, PolicyFeature]:

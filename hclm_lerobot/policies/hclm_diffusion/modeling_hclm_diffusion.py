@@ -116,15 +116,16 @@ class HCLMDiffusionModel(DiffusionModel):
         self.register_buffer("position_index", torch.tensor(POSITION_INDICES), persistent=False)
         for name in ("state_pos_offset", "state_pos_scale", "action_pos_offset", "action_pos_scale"):
             self.register_buffer(name, torch.full((n,), float("nan")))
-        dim = config.robot_state_feature.shape[0]
+        dim = config.robot_state_feature.shape[0]  # conditioning floats per observation step
+        image_dim = 0  # per image step
         if config.image_features:
             n_cameras = len(config.image_features)
             if config.use_separate_rgb_encoder_per_camera:
                 self.rgb_encoder = nn.ModuleList([HCLMRgbEncoder(config) for _ in range(n_cameras)])
-                dim += self.rgb_encoder[0].feature_dim * n_cameras
+                image_dim = self.rgb_encoder[0].feature_dim * n_cameras
             else:
                 self.rgb_encoder = HCLMRgbEncoder(config)
-                dim += self.rgb_encoder.feature_dim * n_cameras
+                image_dim = self.rgb_encoder.feature_dim * n_cameras
         env = config.env_state_feature
         self.n_props = 0
         if env is not None:
@@ -142,7 +143,9 @@ class HCLMDiffusionModel(DiffusionModel):
                 self.register_buffer(name, torch.full((len(prop_index),), float("nan")))
             # The U-Net's conditioning grows by (prop - EE) / s for every robot and prop, per step.
             dim += len(POSITION_INDICES) * self.n_props
-        self.unet = DiffusionConditionalUnet1d(config, global_cond_dim=dim * config.n_obs_steps)
+        self.unet = DiffusionConditionalUnet1d(
+            config, global_cond_dim=dim * config.n_obs_steps + image_dim * config.image_steps
+        )
         if config.compile_model:
             self.unet = torch.compile(self.unet, mode=config.compile_mode)
         scheduler = {"DDPM": DDPMScheduler, "DDIM": DDIMScheduler}[config.noise_scheduler_type]
@@ -212,12 +215,34 @@ class HCLMDiffusionModel(DiffusionModel):
         return ((props - ee) / self.config.relative_position_scale_m).reshape(B, T, -1)
 
     def _prepare_global_conditioning(self, batch: dict[str, Tensor]) -> Tensor:
-        cond = super()._prepare_global_conditioning(batch)
-        if not self.n_props:
-            return cond
+        """The U-Net's conditioning vector ``(B, global_cond_dim)``.
+
+        With images at every step (``image_obs_steps`` None or ``n_obs_steps``) it is LeRobot's,
+        ``concat_t [s_t, f_t, e_t, r_t]`` over the ``T`` steps (``s`` state, ``f`` both cameras'
+        features, ``e`` environment state, ``r`` the object-relative features, each present only if
+        used). With images at the last ``k < T`` steps only the latest ``k`` image steps are encoded:
+        ``[concat_t [s_t, e_t, r_t] for t in 1..T, concat_t f_t for t in T-k+1..T]``.
+        """
         B, T = batch[OBS_STATE].shape[:2]
-        rel = self.object_relative(batch[OBS_STATE], batch[OBS_ENV_STATE])
-        return torch.cat([cond.reshape(B, T, -1), rel], dim=-1).flatten(start_dim=1)
+        k = self.config.image_steps
+        if not self.config.image_features or k == T:
+            cond = super()._prepare_global_conditioning(batch)
+            if not self.n_props:
+                return cond
+            rel = self.object_relative(batch[OBS_STATE], batch[OBS_ENV_STATE])
+            return torch.cat([cond.reshape(B, T, -1), rel], dim=-1).flatten(start_dim=1)
+        per_step = [batch[OBS_STATE]]
+        if self.config.env_state_feature:
+            per_step.append(batch[OBS_ENV_STATE])
+        if self.n_props:
+            per_step.append(self.object_relative(batch[OBS_STATE], batch[OBS_ENV_STATE]))
+        images = batch[OBS_IMAGES][:, -k:]  # (B, k, n_cameras, C, H, W)
+        if self.config.use_separate_rgb_encoder_per_camera:
+            per_camera = [encoder(images[:, :, i].flatten(0, 1)).reshape(B, k, -1) for i, encoder in enumerate(self.rgb_encoder)]
+            features = torch.cat(per_camera, dim=-1)  # (B, k, n_cameras * f), camera-major as LeRobot's
+        else:
+            features = self.rgb_encoder(images.flatten(0, 2)).reshape(B, k, -1)
+        return torch.cat([torch.cat(per_step, dim=-1).flatten(start_dim=1), features.flatten(start_dim=1)], dim=-1)
 
     def compute_loss(self, batch: dict[str, Tensor]) -> Tensor:
         if self.config.relative_actions:
