@@ -492,6 +492,25 @@ def test_object_relative_features_are_metric_prop_minus_ee(meta, batch, frame):
     assert model.unet.mid_modules[0].cond_encoder[-1].in_features == (base + 6 * model.n_props) * cfg.n_obs_steps + cfg.diffusion_step_embed_dim
 
 
+@pytest.mark.parametrize("frame", ["BW", "W"])
+def test_ee_relative_features_are_metric_ee2_minus_ee1_and_reach_the_unet(meta, batch, frame):
+    """(p_ee_2 - p_ee_1) / scale per step, from the raw dataset values; the image policy's
+    conditioning ends each step with them, and trains with them."""
+    cfg, policy, pre, _ = _policy_and_processors(meta, use_images=True, ee_relative_features=True, frame=frame)
+    model = policy.diffusion
+    small = {k: v[:4] for k, v in batch.items() if isinstance(v, torch.Tensor)}
+    processed = pre(dict(small))
+    state = small[schema.OBS_STATE_WORLD if frame == "W" else schema.OBS_STATE].double().numpy()
+    p1, p2 = (state[..., sl] for sl in schema.POS_SLICES)
+    expected = (p2 - p1) / cfg.relative_position_scale_m
+    np.testing.assert_allclose(model.ee_relative(processed[schema.OBS_STATE]).double().numpy(), expected, atol=2e-5)
+    processed[OBS_IMAGES] = torch.stack([processed[key] for key in cfg.image_features], dim=-4)
+    with torch.no_grad():
+        cond = model._prepare_global_conditioning(processed).reshape(4, cfg.n_obs_steps, -1)
+    np.testing.assert_allclose(cond[..., -3:].double().numpy(), expected, atol=2e-5)
+    assert np.all(np.isfinite(_train(policy, pre, small, steps=2)))
+
+
 def test_relative_policy_without_statistics_refuses_to_act(meta, batch):
     """Built without dataset statistics (and not loaded from a checkpoint): a clear ConfigError."""
     cfg = HCLMDiffusionConfig(**{**TINY, "use_images": False, "use_env_state": True})

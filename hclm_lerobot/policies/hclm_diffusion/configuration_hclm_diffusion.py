@@ -97,6 +97,10 @@ class HCLMDiffusionConfig(DiffusionConfig):
     # With an environment state: also condition on every prop's position relative to every EE,
     # (p_prop - p_ee) / relative_position_scale_m (HCLMDiffusionModel).
     object_relative_features: bool = True
+    # Also condition on where robot 2's EE is from robot 1's, (p_ee_2 - p_ee_1) / relative_position_scale_m
+    # per observation step: proprioception only (no privileged input), the geometry a mid-air
+    # exchange or a shared grasp needs (HCLMDiffusionModel.ee_relative).
+    ee_relative_features: bool = False
     relative_position_scale_m: float = 0.2  # carrying: |dp| <= 0.18 m over a chunk (99.9 %: 0.17)
     use_images: bool = True
     # The privileged ablation: also condition on observation.environment_state (exact prop and goal

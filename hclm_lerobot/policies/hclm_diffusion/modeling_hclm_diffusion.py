@@ -143,6 +143,8 @@ class HCLMDiffusionModel(DiffusionModel):
                 self.register_buffer(name, torch.full((len(prop_index),), float("nan")))
             # The U-Net's conditioning grows by (prop - EE) / s for every robot and prop, per step.
             dim += len(POSITION_INDICES) * self.n_props
+        if config.ee_relative_features:
+            dim += 3
         self.unet = DiffusionConditionalUnet1d(
             config, global_cond_dim=dim * config.n_obs_steps + image_dim * config.image_steps
         )
@@ -214,28 +216,37 @@ class HCLMDiffusionModel(DiffusionModel):
         props = (self.env_pos_offset + self.env_pos_scale * env_n[..., self.prop_index]).reshape(B, T, 1, -1, 3)
         return ((props - ee) / self.config.relative_position_scale_m).reshape(B, T, -1)
 
+    def ee_relative(self, state_n: Tensor) -> Tensor:
+        """``(p_ee_2 - p_ee_1) / s`` [-] per observation step: ``(B, T, 3)``, from the normalised state."""
+        self._check_stats()
+        ee = self.state_pos_offset + self.state_pos_scale * state_n[..., self.position_index]
+        return (ee[..., 3:6] - ee[..., 0:3]) / self.config.relative_position_scale_m
+
     def _prepare_global_conditioning(self, batch: dict[str, Tensor]) -> Tensor:
         """The U-Net's conditioning vector ``(B, global_cond_dim)``.
 
         With images at every step (``image_obs_steps`` None or ``n_obs_steps``) it is LeRobot's,
         ``concat_t [s_t, f_t, e_t, r_t]`` over the ``T`` steps (``s`` state, ``f`` both cameras'
-        features, ``e`` environment state, ``r`` the object-relative features, each present only if
-        used). With images at the last ``k < T`` steps only the latest ``k`` image steps are encoded:
+        features, ``e`` environment state, ``r`` the object-relative and EE-relative features, each
+        present only if used). With images at the last ``k < T`` steps only the latest ``k`` image steps are encoded:
         ``[concat_t [s_t, e_t, r_t] for t in 1..T, concat_t f_t for t in T-k+1..T]``.
         """
         B, T = batch[OBS_STATE].shape[:2]
         k = self.config.image_steps
+        extra = []  # per-step features after LeRobot's: prop - EE, EE 2 - EE 1
+        if self.n_props:
+            extra.append(self.object_relative(batch[OBS_STATE], batch[OBS_ENV_STATE]))
+        if self.config.ee_relative_features:
+            extra.append(self.ee_relative(batch[OBS_STATE]))
         if not self.config.image_features or k == T:
             cond = super()._prepare_global_conditioning(batch)
-            if not self.n_props:
+            if not extra:
                 return cond
-            rel = self.object_relative(batch[OBS_STATE], batch[OBS_ENV_STATE])
-            return torch.cat([cond.reshape(B, T, -1), rel], dim=-1).flatten(start_dim=1)
+            return torch.cat([cond.reshape(B, T, -1), *extra], dim=-1).flatten(start_dim=1)
         per_step = [batch[OBS_STATE]]
         if self.config.env_state_feature:
             per_step.append(batch[OBS_ENV_STATE])
-        if self.n_props:
-            per_step.append(self.object_relative(batch[OBS_STATE], batch[OBS_ENV_STATE]))
+        per_step += extra
         images = batch[OBS_IMAGES][:, -k:]  # (B, k, n_cameras, C, H, W)
         if self.config.use_separate_rgb_encoder_per_camera:
             per_camera = [encoder(images[:, :, i].flatten(0, 1)).reshape(B, k, -1) for i, encoder in enumerate(self.rgb_encoder)]
@@ -323,7 +334,7 @@ class HCLMDiffusionPolicy(DiffusionPolicy):
         self._queues = None
         self.diffusion = HCLMDiffusionModel(config)
         self.reset()
-        if (config.relative_actions or self.diffusion.n_props) and dataset_stats is not None:
+        if (config.relative_actions or config.ee_relative_features or self.diffusion.n_props) and dataset_stats is not None:
             from .processor_hclm_diffusion import frame_dataset_stats
 
             self.diffusion.set_position_stats(frame_dataset_stats(config, dataset_stats))
