@@ -310,8 +310,7 @@ def _by_task(trains):
 def test_table1_runs_each_scenarios_image_recipe_by_default(monkeypatch, tmp_path):
     """Without tuning options every scenario records with both wrist cameras and trains the image
     policy (no environment state): BW with training seeds 0 and 1, 20 trials per cell; W once,
-    10 trials per cell; the handovers with an 8-step window whose last 2 steps carry the images,
-    14 000 steps (experiments/recipes.py, docs/RESULTS.md §2.1)."""
+    10 trials per cell (experiments/recipes.py, docs/RESULTS.md §2.1)."""
     calls = _table1_commands(monkeypatch, tmp_path)
     trains = [argv for cmd, argv in calls if cmd == "train"]
     by_task = _by_task(trains)
@@ -320,12 +319,8 @@ def test_table1_runs_each_scenarios_image_recipe_by_default(monkeypatch, tmp_pat
         assert sorted((_flag(a, "--frame"), _flag(a, "--seed")) for a in argvs) == [("BW", "0"), ("BW", "1"), ("W", "0")], task
         for argv in argvs:
             assert _flag(argv, "--policy.use_images") == "true" and _flag(argv, "--policy.use_env_state") == "false"
-            steps, n_obs, n_img = ("14000", "8", "2") if task.startswith("handover") else ("8000", "2", None)
-            assert _flag(argv, "--steps") == steps and _flag(argv, "--policy.n_obs_steps") == n_obs
-            if n_img is None:
-                assert not any(a.startswith("--policy.image_obs_steps") for a in argv)
-            else:
-                assert _flag(argv, "--policy.image_obs_steps") == n_img
+            assert _flag(argv, "--steps") == "8000" and _flag(argv, "--policy.n_obs_steps") == "2"
+            assert not any(a.startswith("--policy.image_obs_steps") for a in argv)  # images at every step
             assert _flag(argv, "--policy.down_dims") == "[128,256]" and _flag(argv, "--batch_size") == "64"
             assert "--in-memory" in argv
     records = [argv for cmd, argv in calls if cmd == "record"]

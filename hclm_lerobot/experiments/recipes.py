@@ -13,9 +13,7 @@ batch 64, learning rate 2·10⁻⁴ with a cosine schedule and ``min(500, steps 
 weights, training in memory on the CPU, 20 evaluation trials per cell from seed 1000.
 
 Image recipes (§2.1): 8 000 steps, a 2-step window, the policy's default wrist encoder
-(:mod:`hclm_lerobot.policies.hclm_diffusion.vision`); the handovers 14 000 steps and an 8-step
-window of EE poses whose last 2 steps carry the wrist images (``image_obs_steps``: the window the
-privileged handover needed, at the encoder cost of the 2-step one); BW trained with seeds 0 and 1, both
+(:mod:`hclm_lerobot.policies.hclm_diffusion.vision`); BW trained with seeds 0 and 1, both
 reported; W trained once and evaluated on 10 trials per cell (enough to show its collapse under
 the arbitrary orientation, a failing W trial runs to the time limit). Packing records its
 demonstrations with the scenery (floor, furniture) moved by a random yaw and shift per episode
@@ -137,12 +135,11 @@ def demo_attempts(demos: int) -> int:
 
 
 _IMAGE = Table1Recipe(source="docs/RESULTS.md §2.1", train_seeds=(0, 1), w_train_seeds=(0,), w_trials=10)
-_IMAGE_HANDOVER = replace(_IMAGE, train_steps=14000, n_obs_steps=8, image_obs_steps=2)
 TABLE1_RECIPES: dict[str, Table1Recipe] = {
     "carrying": _IMAGE,
     "packing": replace(_IMAGE, scenery="random"),
-    "handover_kitchen": _IMAGE_HANDOVER,
-    "handover_warehouse": _IMAGE_HANDOVER,
+    "handover_kitchen": _IMAGE,
+    "handover_warehouse": _IMAGE,
 }
 
 _PRIVILEGED = Table1Recipe(source="docs/RESULTS.md §2.2", use_images=False, use_env_state=True)

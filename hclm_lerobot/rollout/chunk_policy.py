@@ -10,6 +10,8 @@ is reproducible whatever thread computes it.
 
 from __future__ import annotations
 
+import contextlib
+import sys
 import time
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -71,7 +73,8 @@ class AsyncChunkPolicy:
         if num_action_samples is not None:  # inference-time (ConfigError if < 1)
             config = replace(config, num_action_samples=num_action_samples)
         self.n_action_steps = config.n_action_steps  # executed per chunk
-        self.policy = HCLMDiffusionPolicy.from_pretrained(self.path, config=config)
+        with contextlib.redirect_stdout(sys.stderr):  # LeRobot prints a progress line; stdout carries --json output
+            self.policy = HCLMDiffusionPolicy.from_pretrained(self.path, config=config)
         self.policy.to(device).eval()
         self.pre, self.post = make_pre_post_processors(
             self.policy.config,
