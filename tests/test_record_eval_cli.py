@@ -205,6 +205,7 @@ def test_eval_policy_checkpoint_with_latency_and_rerun(checkpoint, workdir):
     out = _run(cmd, workdir)
     assert out.returncode == 0, out.stderr[-4000:]
     result = _last_json(out.stdout)
+    assert json.loads(out.stdout) == result  # --json: stdout is the JSON document alone (LeRobot's load message goes to stderr)
     for key in ("task", "orientation", "frame", "policy", "trials", "successes", "success_rate", "failures", "seeds"):
         assert key in result
     assert result["task"] == "handover_kitchen" and result["frame"] == "BW" and result["trials"] == 1
