@@ -188,9 +188,13 @@ class HCLMDiffusionModel(DiffusionModel):
                 "in its config.json)."
             )
 
+    def _ee_pos_m(self, state_n: Tensor) -> Tensor:
+        """Metric EE positions ``p = offset + scale * x`` [m], ``(..., 6)``, of a normalised state ``(..., 16)``."""
+        return self.state_pos_offset + self.state_pos_scale * state_n[..., self.position_index]
+
     def _now(self, state_n: Tensor) -> Tensor:
         """Metric EE positions ``(B, 6)`` at the last observation step of ``(B, T, 16)``."""
-        return self.state_pos_offset + self.state_pos_scale * state_n[:, -1, self.position_index]
+        return self._ee_pos_m(state_n[:, -1])
 
     def to_relative(self, action_n: Tensor, state_n: Tensor) -> Tensor:
         """Normalised absolute chunk ``(B, H, 16)`` -> the U-Net's target (positions as ``dp``)."""
@@ -212,14 +216,14 @@ class HCLMDiffusionModel(DiffusionModel):
         """``(p_prop_k - p_ee_i) / s`` [-] for every robot i and prop k: ``(B, T, 2 * n_props * 3)``."""
         self._check_stats()
         B, T = state_n.shape[:2]
-        ee = (self.state_pos_offset + self.state_pos_scale * state_n[..., self.position_index]).reshape(B, T, -1, 1, 3)
+        ee = self._ee_pos_m(state_n).reshape(B, T, -1, 1, 3)
         props = (self.env_pos_offset + self.env_pos_scale * env_n[..., self.prop_index]).reshape(B, T, 1, -1, 3)
         return ((props - ee) / self.config.relative_position_scale_m).reshape(B, T, -1)
 
     def ee_relative(self, state_n: Tensor) -> Tensor:
         """``(p_ee_2 - p_ee_1) / s`` [-] per observation step: ``(B, T, 3)``, from the normalised state."""
         self._check_stats()
-        ee = self.state_pos_offset + self.state_pos_scale * state_n[..., self.position_index]
+        ee = self._ee_pos_m(state_n)
         return (ee[..., 3:6] - ee[..., 0:3]) / self.config.relative_position_scale_m
 
     def _prepare_global_conditioning(self, batch: dict[str, Tensor]) -> Tensor:
