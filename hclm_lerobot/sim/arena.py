@@ -21,6 +21,13 @@ PROPS = ("bottle", "rod", "container")
 TASK_TABLES = ("table_a", "table_b")
 OBSTACLE_BODY = "obstacle"  # a mocap cylinder the perturbations can drop into a base's path
 OBSTACLE_HALF_HEIGHT_M = 0.3
+# A visual-only disc (no contacts, no mass) a task lays on a table to show where a prop goes; it is
+# parked under the floor, out of every camera's view, when no task uses it.
+TARGET_MARK_BODY = "target_mark"
+TARGET_MARK_RADIUS_M = 0.05
+TARGET_MARK_HALF_THICKNESS_M = 0.001
+TARGET_MARK_RGBA = (0.95, 0.85, 0.1, 1.0)
+TARGET_MARK_PARKED_POS_M = (6.0, -7.0, -1.0)
 
 # Prop dimensions [m] and masses [kg].
 BOTTLE_RADIUS_M = 0.028
@@ -137,6 +144,11 @@ def build_arena(name: str, offscreen_hw: tuple[int, int] = (480, 640)) -> mjcf.R
         )
     obstacle = root.worldbody.add("body", name=OBSTACLE_BODY, mocap="true", pos=[6.0, -6.0, OBSTACLE_HALF_HEIGHT_M])
     obstacle.add("geom", name=f"{OBSTACLE_BODY}_geom", type="cylinder", size=[0.15, OBSTACLE_HALF_HEIGHT_M], rgba=[0.9, 0.5, 0.1, 1])
+    mark = root.worldbody.add("body", name=TARGET_MARK_BODY, mocap="true", pos=list(TARGET_MARK_PARKED_POS_M))
+    mark.add(
+        "geom", name=f"{TARGET_MARK_BODY}_geom", type="cylinder", size=[TARGET_MARK_RADIUS_M, TARGET_MARK_HALF_THICKNESS_M],
+        rgba=list(TARGET_MARK_RGBA), contype=0, conaffinity=0, mass=0.0,
+    )
     _add_props(root)
     return root
 

@@ -170,6 +170,7 @@ class DualRobotScene:
         self._prop_body = {p: self.model.body(p).id for p in arena_lib.PROPS}
         self._obstacle_body = self.model.body(arena_lib.OBSTACLE_BODY).id
         self._obstacle_geom = self.model.geom(f"{arena_lib.OBSTACLE_BODY}_geom").id
+        self._target_mark_mocap = int(self.model.body_mocapid[self.model.body(arena_lib.TARGET_MARK_BODY).id])
         self._table_body = {t: self.model.body(t).id for t in arena_lib.TASK_TABLES}
         self._scenery_geoms = [self.model.geom(g).id for g in arena_lib.scenery_geoms(cfg.arena)]
         self._scenery_pos0 = self.model.geom_pos[self._scenery_geoms].copy()
@@ -248,6 +249,7 @@ class DualRobotScene:
         for i, table in enumerate(arena_lib.TASK_TABLES):
             self.set_table_pose(table, 4.0 + 1.0 * i, -8.0, 0.0)
         self.place_obstacle(None)
+        self.place_target_mark(None)
         mujoco.mj_forward(m, d)
         for h in self.robots:
             lowest = min(float(d.geom_xpos[g][2] - m.geom_size[g][0]) for g in h.foot_geoms)
@@ -329,6 +331,29 @@ class DualRobotScene:
         m.geom_size[self._obstacle_geom, 0] = radius_m
         m.geom_rbound[self._obstacle_geom] = float(np.hypot(radius_m, arena_lib.OBSTACLE_HALF_HEIGHT_M))
         d.mocap_pos[mocap] = [center_xy_m[0], center_xy_m[1], arena_lib.OBSTACLE_HALF_HEIGHT_M]
+
+    def place_target_mark(self, center_xy_m: np.ndarray | None, surface_z_m: float = 0.0) -> None:
+        """Lay the visual-only target mark (``arena.TARGET_MARK_BODY``, a flat disc) with its centre
+        at ``center_xy_m`` on the surface at height ``surface_z_m``; None parks it under the floor.
+
+        Raises:
+            ConfigError: a centre that is not 2 finite floats, or a non-finite height.
+        """
+        d = self.data
+        if center_xy_m is None:
+            d.mocap_pos[self._target_mark_mocap] = arena_lib.TARGET_MARK_PARKED_POS_M
+            return
+        try:
+            c, z = np.asarray(center_xy_m, dtype=float), float(surface_z_m)
+        except (TypeError, ValueError):
+            c, z = np.full(1, np.nan), np.nan
+        if c.shape != (2,) or not (np.all(np.isfinite(c)) and np.isfinite(z)):
+            raise ConfigError(f"target mark at {center_xy_m!r}, surface {surface_z_m!r} m: 2 finite floats and a finite height")
+        d.mocap_pos[self._target_mark_mocap] = [c[0], c[1], z + arena_lib.TARGET_MARK_HALF_THICKNESS_M]
+
+    def target_mark_pos(self) -> np.ndarray:
+        """The target mark's centre [m] in the world (under the floor while parked)."""
+        return self.data.mocap_pos[self._target_mark_mocap].copy()
 
     def clear_substep_callbacks(self) -> None:
         self._substep_callbacks.clear()

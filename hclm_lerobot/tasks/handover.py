@@ -38,8 +38,10 @@ SUCCESS_TILT_RAD = math.radians(15.0)
 class DynamicHandover(Scenario):
     env_state_props = ("bottle",)
     # Where B must place the bottle: table B's ±3 cm jitter and robot 1's ±5 cm start move it by up
-    # to ~8 cm in the canonical frame, more than the 6 cm success radius, and no prop shows it.
+    # to ~8 cm in the canonical frame, more than the 6 cm success radius; the target mark on table B
+    # shows it to the wrist cameras.
     env_state_targets = ("place",)
+    marked_target = "place"
     time_limit_s = 40.0
 
     def __init__(self, arena: str = "kitchen") -> None:

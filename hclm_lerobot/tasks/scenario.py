@@ -40,6 +40,8 @@ class Scenario(ABC):
     # Named layout targets (``Layout.targets``) appended to the environment state after the props,
     # each as a pose: the point and the layout's heading (so both frames transform it like a prop).
     env_state_targets: tuple[str, ...] = ()
+    # The layout target the arena's target mark shows on its table (None: the mark stays parked).
+    marked_target: str | None = None
 
     @abstractmethod
     def sample_layout(self, rng: np.random.Generator, orientation: Orientation) -> Layout: ...
@@ -81,6 +83,8 @@ class Scenario(ABC):
             scene.set_table_pose(table, x, y, yaw)
         for prop, pose in layout.props.items():
             scene.set_prop_pose(prop, pose.pos, pose.quat)
+        if self.marked_target is not None:
+            scene.place_target_mark(np.asarray(layout.targets[self.marked_target], dtype=float)[:2], arena_lib.TABLE_HEIGHT_M)
         import mujoco
 
         mujoco.mj_forward(scene.model, scene.data)
