@@ -3,7 +3,8 @@
 Nominal layout (before the global transform; A = robot1, B = robot2), metres:
 
 * A at (0, 0) facing +x; table A at (0.95, 0); the bottle stands on it 0.2 m before its centre.
-* B at (0.5, 2.5) facing −y; table B at (1.6, 1.9) with the target 0.2 m before its centre.
+* B at (0.5, 2.5) facing −y; table B at (1.6, 1.9) with the target 0.2 m before its centre,
+  shown on the table by the arena's target mark (a yellow disc).
 * Handover point M = (0.5, 1.0, 0.70): A brings the bottle there (tool +y, grasping the lower
   part), and keeps moving it along +x during the exchange; B grasps the upper part from the +y side
   (tool −y), A lets go and retreats, B turns and places the bottle upright at the target.
