@@ -89,3 +89,35 @@ def test_bad_mark_positions_raise(scene, bad):
         scene.place_target_mark(bad, arena_lib.TABLE_HEIGHT_M)
     with pytest.raises(ConfigError, match="target mark"):
         scene.place_target_mark((0.0, 0.0), float("inf"))
+
+
+@pytest.mark.parametrize("target_mark", [True, False])
+def test_session_target_mark_option(target_mark):
+    """``SessionConfig.target_mark`` (hclm-record / hclm-eval ``--no-target-mark``): the mark on the
+    place target, or parked (the unmarked ablation); the layouts are the same either way."""
+    from hclm_lerobot.tasks.session import Session, SessionConfig
+
+    s = Session(SessionConfig(task="handover_kitchen", target_mark=target_mark, camera_height=48, camera_width=48,
+                              render_cameras=False))
+    s.reset(4)
+    target = np.asarray(s.layout.targets["place"], dtype=float)
+    at = s.scene.data.geom_xpos[_mark_geom(s.scene)]
+    if target_mark:
+        np.testing.assert_allclose(at[:2], target[:2], atol=1e-12)
+    else:
+        assert at[2] < -0.5, at
+    reference = make_scenario("handover_kitchen").sample_layout(np.random.default_rng(4), Orientation.NOMINAL)
+    np.testing.assert_array_equal(s.layout.targets["place"], reference.targets["place"])
+
+
+def test_cli_no_target_mark_reaches_the_configs(tmp_path):
+    from hclm_lerobot.envs.config_hclm_env import HCLMEnvConfig
+    from hclm_lerobot.scripts import eval as eval_cli
+    from hclm_lerobot.scripts import record as record_cli
+
+    for cli in (eval_cli, record_cli):
+        parser = cli.build_parser()
+        base = ["--task", "handover_kitchen"] + (["--root", str(tmp_path / "d")] if cli is record_cli else [])
+        assert parser.parse_args(base).target_mark is True
+        assert parser.parse_args([*base, "--no-target-mark"]).target_mark is False
+    assert HCLMEnvConfig(target_mark=False).gym_kwargs["target_mark"] is False

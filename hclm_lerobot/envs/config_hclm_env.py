@@ -25,7 +25,8 @@ class HCLMEnvConfig(EnvConfig):
     (for state-only policies). ``episode_length`` [steps] defaults to the task's time limit.
     ``qp_fallback`` is the whole-body controller's ``WBCConfig.qp_fallback`` (None: its default).
     ``scenery`` places the floor and furniture per episode (``tasks.base.Scenery``: fixed, layout
-    or random; ``SessionConfig.scenery``).
+    or random; ``SessionConfig.scenery``); ``target_mark=false`` leaves the task's target
+    unmarked (``SessionConfig.target_mark``).
     """
 
     task: str | None = "handover_kitchen"
@@ -34,6 +35,7 @@ class HCLMEnvConfig(EnvConfig):
     frame: str = "BW"
     locomotion: str = "legged"
     scenery: str = "fixed"
+    target_mark: bool = True
     camera_height: int = 128
     camera_width: int = 128
     use_images: bool = True
@@ -90,6 +92,7 @@ class HCLMEnvConfig(EnvConfig):
             "frame": self.frame,
             "locomotion": self.locomotion,
             "scenery": self.scenery,
+            "target_mark": self.target_mark,
             "camera_height": self.camera_height,
             "camera_width": self.camera_width,
             "use_images": self.use_images,

@@ -45,7 +45,8 @@ class Table1Study:
     scenario (e.g. ``{"train_steps": 3000}``); ``samples`` overrides the policies' K at evaluation;
     ``options.jobs`` policies train / evaluate at a time (one process each, sharing the cores);
     ``privileged`` runs the state-only ablation's recipes; ``trials`` (None: each recipe's, 20 per
-    BW cell and ``w_trials`` per W cell) sets every cell's evaluation trials."""
+    BW cell and ``w_trials`` per W cell) sets every cell's evaluation trials; ``target_mark=False``
+    records and evaluates with the tasks' targets unmarked (``SessionConfig.target_mark``)."""
 
     output_dir: Path
     seed: int = 0
@@ -54,6 +55,7 @@ class Table1Study:
     frames: tuple[str, ...] = FRAMES
     trials: int | None = None
     privileged: bool = False
+    target_mark: bool = True
     recipe_overrides: dict[str, Any] = field(default_factory=dict)
     samples: int | None = None
     reuse_data: bool = False
@@ -108,7 +110,8 @@ def train_argv(study: Table1Study, task: str, frame: str, train_seed: int, root:
 def record_argv(study: Table1Study, task: str, root: Path) -> list[str]:
     """The ``hclm-record`` command line of ``task``'s demonstrations."""
     return ["--task", task, "--root", str(root), "--repo-id", f"local/hclm_{task}", "--orientation", "nominal",
-            "--seed", str(study.seed), *study.options.argv(), *study.recipe(task).record_argv(), "--json"]
+            "--seed", str(study.seed), *study.options.argv(), *study.recipe(task).record_argv(),
+            *([] if study.target_mark else ["--no-target-mark"]), "--json"]
 
 
 def _policy_cells(study: Table1Study, task: str, frame: str, train_seed: int, root: Path, at_once: int) -> list[dict]:
@@ -130,7 +133,7 @@ def _policy_cells(study: Table1Study, task: str, frame: str, train_seed: int, ro
         argv = [
             "--task", task, "--orientation", orientation, "--frame", frame, "--policy", str(ckpt),
             "--trials", str(study.eval_trials(task, frame)), "--seed", str(study.seed + TABLE1_EVAL_SEED_OFFSET),
-            *study.options.argv(at_once), "--json",
+            *study.options.argv(at_once), "--json", *([] if study.target_mark else ["--no-target-mark"]),
             *(["--samples", str(study.samples)] if study.samples is not None else []),
             *(["--max-steps", str(QUICK_EVAL_MAX_STEPS)] if study.quick else []),
         ]
@@ -186,7 +189,7 @@ def run(study: Table1Study) -> dict:
     (out / "table1.md").write_text(table + "\n")
     print(table, file=sys.stderr)
     summary = {"experiment": "table1", "cells": cells, "table_markdown": table, "locomotion": study.options.locomotion,
-               "demos": demos, "recordings": recordings, "privileged": study.privileged,
+               "demos": demos, "recordings": recordings, "privileged": study.privileged, "target_mark": study.target_mark,
                "trials": {t: {f: study.eval_trials(t, f) for f in study.frames} for t in study.tasks}, "seed": study.seed,
                "recipes": {task: asdict(study.recipe(task)) for task in study.tasks}}
     write_json(out / "table1.json", summary)

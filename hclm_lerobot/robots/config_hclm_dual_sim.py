@@ -40,6 +40,8 @@ class HCLMDualSimConfig(RobotConfig):
     demo_noise_m: float = 0.0
     # Where each episode puts the floor and furniture: "fixed" | "layout" | "random" (tasks.base.Scenery).
     scenery: str = "fixed"
+    # The target mark on the task's marked target (SessionConfig.target_mark); False: unmarked.
+    target_mark: bool = True
     # Start episode k (seed + k) when lerobot-record announces "Recording episode k" (its only
     # per-episode signal; see HCLMDualSim's docstring).
     reset_on_record_announcement: bool = True
@@ -72,6 +74,7 @@ class HCLMDualSimConfig(RobotConfig):
             admittance=self.admittance,
             demo_noise_m=self.demo_noise_m,
             scenery=self.scenery,
+            target_mark=self.target_mark,
             wbc=wbc_config(self.qp_fallback),
         )
 

@@ -75,6 +75,8 @@ def _add_table1(s: argparse.ArgumentParser) -> None:
                    help="evaluation trials per cell (default: the recipe's, 20 per BW cell, 10 per image W cell)")
     s.add_argument("--privileged", action="store_true",
                    help="the state-only ablation: policies read the props' exact poses, no image (PRIVILEGED_RECIPES)")
+    s.add_argument("--no-target-mark", dest="target_mark", action="store_false",
+                   help="record and evaluate with the tasks' targets unmarked (an ablation; hclm-record --no-target-mark)")
     s.add_argument("--threads", type=positive_int, default=1, help="torch/OpenMP threads per process")
     s.add_argument("--reuse-data", action="store_true", help="keep an already recorded dataset under OUTPUT_DIR/data")
     s.add_argument("--reuse-policies", action="store_true",
@@ -171,7 +173,7 @@ def study(args: argparse.Namespace):
         overrides = {k: getattr(args, k) for k in _RECIPE_FLAGS if getattr(args, k) is not None}
         tasks = tuple(t.strip() for t in args.tasks.split(",")) if args.tasks else tuple(TABLE1_RECIPES)
         cfg = mod.Table1Study(**common_kw, tasks=tasks, frames=mod.table1_frames(args.frames),
-                              trials=args.trials, privileged=args.privileged, recipe_overrides=overrides, samples=args.samples,
+                              trials=args.trials, privileged=args.privileged, target_mark=args.target_mark, recipe_overrides=overrides, samples=args.samples,
                               reuse_data=args.reuse_data, reuse_policies=args.reuse_policies, threads=args.threads)
     elif args.experiment == "push":
         from hclm_lerobot.experiments import push as mod

@@ -96,6 +96,7 @@ def main(argv: list[str] | None = None) -> int:
             demo_noise_m=args.demo_noise_m,
             qp_fallback=args.qp_fallback,
             scenery=args.scenery,
+            target_mark=args.target_mark,
         )
     except HclmError as exc:
         parser.error(str(exc))
@@ -106,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
 _STORED = {"task": "task", "repo_id": "repo_id", "orientation": "orientation", "seed": "seed", "video": "use_videos",
            "camera_size": "camera_size", "locomotion": "locomotion", "keep_failures": "keep_failures",
            "max_steps": "max_steps", "demo_noise_m": "demo_noise_m", "qp_fallback": "qp_fallback",
-           "scenery": "scenery"}
+           "scenery": "scenery", "target_mark": "target_mark"}
 
 
 def _resumed_config(parser, args, config_cls):

@@ -76,14 +76,16 @@ class Scenario(ABC):
         return np.concatenate(poses)
 
     # -- shared mechanics ----------------------------------------------------------------------
-    def apply_layout(self, scene: DualRobotScene, layout: Layout) -> None:
-        """Place robots, tables and props (the scenery is the session's: ``Session.reset``)."""
+    def apply_layout(self, scene: DualRobotScene, layout: Layout, target_mark: bool = True) -> None:
+        """Place robots, tables, props and the target mark (on :attr:`marked_target`, unless
+        ``target_mark`` is False: the ablation without it); the scenery is the session's
+        (``Session.reset``)."""
         scene.reset(layout.base_xy_yaw)
         for table, (x, y, yaw) in layout.tables.items():
             scene.set_table_pose(table, x, y, yaw)
         for prop, pose in layout.props.items():
             scene.set_prop_pose(prop, pose.pos, pose.quat)
-        if self.marked_target is not None:
+        if target_mark and self.marked_target is not None:
             scene.place_target_mark(np.asarray(layout.targets[self.marked_target], dtype=float)[:2], arena_lib.TABLE_HEIGHT_M)
         import mujoco
 

@@ -91,6 +91,9 @@ class SessionConfig:
     native_ccd: bool = True
     # Where each episode puts the floor and furniture: "fixed" | "layout" | "random" (tasks.base.Scenery).
     scenery: str = "fixed"
+    # The arena's target mark on the task's marked target (Scenario.marked_target); False: the
+    # ablation with the target unmarked.
+    target_mark: bool = True
     # Bounds on every waypoint before the WBC (tasks.target_filter).
     target_filter: TargetFilterConfig = field(default_factory=TargetFilterConfig)
 
@@ -188,7 +191,7 @@ class Session:
             np.random.default_rng([self.episode_seed, SCENERY_STREAM]),
         )
         self.scene.set_scenery_transform(self.scenery_transform.yaw_rad, self.scenery_transform.translation_m)
-        self.scenario.apply_layout(self.scene, self.layout)
+        self.scenario.apply_layout(self.scene, self.layout, target_mark=self.config.target_mark)
         if self.controller is None:
             self.controller = WholeBodyController(self.scene, self.wbc_config)
         self.controller.set_obstacles(self.scenario.obstacles(self.layout))
