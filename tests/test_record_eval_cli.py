@@ -352,6 +352,21 @@ def test_record_until_kept_stops_at_n_kept_episodes(tmp_path):
     assert LeRobotDataset("local/until", root=root).meta.total_episodes == 1
 
 
+def test_recording_videos_forks_no_encoder_process(tmp_path):
+    """Both cameras' videos are encoded in the recording process: LeRobot's parallel encoding would
+    fork it while the image writer's threads run (Python warns: the child may deadlock)."""
+    import warnings
+
+    root = tmp_path / "video"
+    args = [a for a in _record_args(root, "local/video", 1, "--max-steps", "6") if a != "--no-video"]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert record_cli.main(args) == 0
+    assert not [w for w in caught if "fork" in str(w.message)], [str(w.message) for w in caught]
+    ds = LeRobotDataset("local/video", root=root)
+    assert ds.meta.total_episodes == 1 and len(ds.meta.video_keys) == 2
+
+
 def test_record_until_kept_must_fit_in_the_attempts(tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         record_cli.main(_record_args(tmp_path / "x", "local/x", 2, "--until-kept", "3"))

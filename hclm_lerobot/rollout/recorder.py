@@ -441,7 +441,10 @@ class Recorder:
                             if keep:
                                 for frame in buf.frames(scenario.name, lowpass):
                                     dataset.add_frame(frame)
-                                dataset.save_episode()
+                                # The cameras' videos one after the other in this process: LeRobot's
+                                # parallel encoding forks from here, where the image writer's threads
+                                # run (a fork of a multi-threaded process may deadlock in the child).
+                                dataset.save_episode(parallel_encoding=False)
                                 dataset.finalize()
                                 summary.frames += len(buf)
                             summary.episodes.append(result._replace(kept=keep))

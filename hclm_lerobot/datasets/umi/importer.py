@@ -435,7 +435,7 @@ def import_umi(cfg: UmiImportConfig, progress: bool = False) -> UmiImportSummary
                         frames = episode_frames(buf, plan, e, cfg)
                         for frame in frames:
                             dataset.add_frame(frame)
-                        dataset.save_episode()
+                        dataset.save_episode(parallel_encoding=False)  # no fork beside the image writer's threads
                         summary.episodes += 1
                         summary.frames += len(frames)
                         bar.update(1)
