@@ -41,6 +41,7 @@ from hclm_lerobot.datasets.umi import (
     write_replay_buffer,
 )
 from hclm_lerobot.datasets.umi import convert
+from hclm_lerobot.datasets.umi.layout import jpegxl_compressor
 from hclm_lerobot.errors import ConfigError, DatasetError
 from hclm_lerobot.scripts import import_umi as cli
 
@@ -240,9 +241,12 @@ def test_import_reproduces_the_recordings_bw_state_and_action(imported, original
     np.testing.assert_allclose(got[schema.OBS_BASE_POSE_WORLD], original[schema.OBS_BASE_POSE_WORLD], atol=TOL, rtol=0)
     for key in ("episode_index", "frame_index", "index"):
         np.testing.assert_array_equal(got[key], original[key])
+    codec = jpegxl_compressor()  # the export's codec: each frame is one (1, H, W, 3) zarr chunk
     for key in schema.IMAGE_KEYS:
-        err = np.abs(got[key] - original[key])
-        assert err.mean() < 2.0 and err.max() < 48, (key, err.mean(), err.max())  # JPEG-XL level 99
+        frames = original[key].astype(np.uint8)
+        round_trip = np.stack([np.asarray(codec.decode(codec.encode(f[None]))).reshape(f.shape) for f in frames])
+        np.testing.assert_array_equal(got[key], round_trip, err_msg=key)  # the codec is the only loss
+        assert np.abs(got[key] - original[key]).mean() < 2.0, key  # and JPEG-XL level 99 is near lossless
     features = got["_features"]
     schema.validate_dataset_features(features)
     assert schema.OBS_ENV_STATE not in features and schema.OBS_ENV_STATE_WORLD not in features
