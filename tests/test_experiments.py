@@ -330,7 +330,7 @@ def test_table1_runs_each_scenarios_image_recipe_by_default(monkeypatch, tmp_pat
     evals = [argv for cmd, argv in calls if cmd == "eval"]
     assert len(evals) == 2 * len(trains)
     assert not any("--scenery" in a for a in evals)  # every evaluation in the arena's own scenery
-    assert not any("--no-target-mark" in a for cmd, a in calls)  # the targets marked by default
+    assert not any("--target-mark" in a for cmd, a in calls)  # the targets unmarked by default
     assert {(_flag(a, "--frame"), _flag(a, "--trials")) for a in evals} == {("BW", "20"), ("W", "10")}
     assert {_flag(a, "--seed") for a in evals} == {"1000"}
     calls = _table1_commands(monkeypatch, tmp_path, "--trials", "3")  # --trials sets every cell
@@ -372,7 +372,7 @@ def test_table1_options_override_the_recipe(monkeypatch, tmp_path):
     calls = _table1_commands(monkeypatch, tmp_path, "--tasks", "packing", "--frames", "W", "--down-dims", "64,128",
                              "--step-embed-dim", "32", "--n-obs-steps", "4", "--image-obs-steps", "3", "--train-steps", "100", "--train-seeds", "3",
                              "--demos", "4", "--trials", "2", "--qp-fallback", "relax", "--locomotion", "ideal",
-                             "--scenery", "fixed", "--no-target-mark")
+                             "--scenery", "fixed", "--target-mark")
     (train,) = [argv for cmd, argv in calls if cmd == "train"]
     assert _flag(train, "--policy.down_dims") == "[64,128]" and _flag(train, "--policy.diffusion_step_embed_dim") == "32"
     assert _flag(train, "--policy.n_obs_steps") == "4" and _flag(train, "--steps") == "100" and _flag(train, "--seed") == "3"
@@ -383,9 +383,9 @@ def test_table1_options_override_the_recipe(monkeypatch, tmp_path):
     assert _flag(record, "--scenery") == "fixed"  # packing's recipe records in random scenery; the evaluations keep the arena's
     assert not any("--scenery" in argv for cmd, argv in calls if cmd == "eval")
     for cmd, argv in calls:
-        if cmd != "train":  # the controller options and the unmarked target reach the recording and the evaluations
+        if cmd != "train":  # the controller options and the marked target reach the recording and the evaluations
             assert _flag(argv, "--qp-fallback") == "relax" and _flag(argv, "--locomotion") == "ideal"
-            assert "--no-target-mark" in argv
+            assert "--target-mark" in argv
     assert {_flag(a, "--trials") for cmd, a in calls if cmd == "eval"} == {"2"}
     from hclm_lerobot.scripts import experiment as cli
 

@@ -1,4 +1,5 @@
-"""The target mark: a visual-only disc that shows the wrist cameras where a task's prop goes."""
+"""The target mark (an ablation, ``--target-mark``): a visual-only disc that shows the wrist cameras
+where a task's prop goes."""
 
 import mujoco
 import numpy as np
@@ -27,7 +28,7 @@ def test_handover_marks_the_place_target_on_table_b(arena, orientation):
     scene = DualRobotScene(SceneConfig(arena=arena, camera=FisheyeConfig(height=48, width=48)))
     scenario = make_scenario(f"handover_{arena}")
     layout = scenario.sample_layout(np.random.default_rng(5), orientation)
-    scenario.apply_layout(scene, layout)
+    scenario.apply_layout(scene, layout, target_mark=True)
     g = _mark_geom(scene)
     target = np.asarray(layout.targets["place"], dtype=float)
     top = arena_lib.TABLE_HEIGHT_M
@@ -41,7 +42,7 @@ def test_handover_marks_the_place_target_on_table_b(arena, orientation):
 @pytest.mark.parametrize("task", ["carrying", "packing"])
 def test_tasks_without_a_marked_target_park_the_mark_under_the_floor(scene, task):
     scenario = make_scenario(task)
-    scenario.apply_layout(scene, scenario.sample_layout(np.random.default_rng(0), Orientation.NOMINAL))
+    scenario.apply_layout(scene, scenario.sample_layout(np.random.default_rng(0), Orientation.NOMINAL), target_mark=True)
     pos = scene.data.geom_xpos[_mark_geom(scene)]
     assert pos[2] < -0.5, pos
 
@@ -53,12 +54,11 @@ def test_the_mark_has_no_contacts_and_leaves_the_dynamics_bit_identical(scene):
     layout = scenario.sample_layout(np.random.default_rng(2), Orientation.NOMINAL)
     runs = []
     for marked in (True, False):
-        scenario.apply_layout(scene, layout)
+        scenario.apply_layout(scene, layout, target_mark=marked)
         # Stand the bottle on the place target, on top of the mark.
         target = np.asarray(layout.targets["place"], dtype=float)
         scene.set_prop_pose("bottle", target, np.array([1.0, 0.0, 0.0, 0.0]))
-        if not marked:
-            scene.place_target_mark(None)
+        assert (scene.data.geom_xpos[g][2] > 0) == marked
         mujoco.mj_forward(scene.model, scene.data)
         scene.step(200)
         runs.append(scene.data.qpos.copy())
@@ -70,7 +70,7 @@ def test_the_mark_has_no_contacts_and_leaves_the_dynamics_bit_identical(scene):
 def test_the_mark_renders_as_a_yellow_disc(scene):
     scenario = make_scenario("handover_kitchen")
     layout = scenario.sample_layout(np.random.default_rng(1), Orientation.NOMINAL)
-    scenario.apply_layout(scene, layout)
+    scenario.apply_layout(scene, layout, target_mark=True)
     centre = scene.target_mark_pos()
     view = dict(lookat=centre, distance_m=1.0, azimuth_deg=90.0, elevation_deg=-80.0)
     marked = scene.render_third_person(**view).astype(int)
@@ -93,8 +93,8 @@ def test_bad_mark_positions_raise(scene, bad):
 
 @pytest.mark.parametrize("target_mark", [True, False])
 def test_session_target_mark_option(target_mark):
-    """``SessionConfig.target_mark`` (hclm-record / hclm-eval ``--no-target-mark``): the mark on the
-    place target, or parked (the unmarked ablation); the layouts are the same either way."""
+    """``SessionConfig.target_mark`` (hclm-record / hclm-eval ``--target-mark``): the mark on the
+    place target (the marked ablation), or parked (the default); the layouts are the same either way."""
     from hclm_lerobot.tasks.session import Session, SessionConfig
 
     s = Session(SessionConfig(task="handover_kitchen", target_mark=target_mark, camera_height=48, camera_width=48,
@@ -110,7 +110,7 @@ def test_session_target_mark_option(target_mark):
     np.testing.assert_array_equal(s.layout.targets["place"], reference.targets["place"])
 
 
-def test_cli_no_target_mark_reaches_the_configs(tmp_path):
+def test_cli_target_mark_reaches_the_configs(tmp_path):
     from hclm_lerobot.envs.config_hclm_env import HCLMEnvConfig
     from hclm_lerobot.scripts import eval as eval_cli
     from hclm_lerobot.scripts import record as record_cli
@@ -118,6 +118,7 @@ def test_cli_no_target_mark_reaches_the_configs(tmp_path):
     for cli in (eval_cli, record_cli):
         parser = cli.build_parser()
         base = ["--task", "handover_kitchen"] + (["--root", str(tmp_path / "d")] if cli is record_cli else [])
-        assert parser.parse_args(base).target_mark is True
-        assert parser.parse_args([*base, "--no-target-mark"]).target_mark is False
-    assert HCLMEnvConfig(target_mark=False).gym_kwargs["target_mark"] is False
+        assert parser.parse_args(base).target_mark is False
+        assert parser.parse_args([*base, "--target-mark"]).target_mark is True
+    assert HCLMEnvConfig().gym_kwargs["target_mark"] is False
+    assert HCLMEnvConfig(target_mark=True).gym_kwargs["target_mark"] is True

@@ -25,8 +25,8 @@ class HCLMEnvConfig(EnvConfig):
     (for state-only policies). ``episode_length`` [steps] defaults to the task's time limit.
     ``qp_fallback`` is the whole-body controller's ``WBCConfig.qp_fallback`` (None: its default).
     ``scenery`` places the floor and furniture per episode (``tasks.base.Scenery``: fixed, layout
-    or random; ``SessionConfig.scenery``); ``target_mark=false`` leaves the task's target
-    unmarked (``SessionConfig.target_mark``).
+    or random; ``SessionConfig.scenery``); ``target_mark=true`` marks the task's target with
+    a visual-only disc (an ablation; ``SessionConfig.target_mark``).
     """
 
     task: str | None = "handover_kitchen"
@@ -35,7 +35,7 @@ class HCLMEnvConfig(EnvConfig):
     frame: str = "BW"
     locomotion: str = "legged"
     scenery: str = "fixed"
-    target_mark: bool = True
+    target_mark: bool = False
     camera_height: int = 128
     camera_width: int = 128
     use_images: bool = True

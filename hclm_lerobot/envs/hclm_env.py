@@ -57,7 +57,7 @@ class HCLMEnv(gym.Env):
         frame: str = "BW",
         locomotion: str = "legged",
         scenery: str = "fixed",
-        target_mark: bool = True,
+        target_mark: bool = False,
         camera_height: int = 128,
         camera_width: int = 128,
         use_images: bool = True,

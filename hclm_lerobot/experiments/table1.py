@@ -45,8 +45,8 @@ class Table1Study:
     scenario (e.g. ``{"train_steps": 3000}``); ``samples`` overrides the policies' K at evaluation;
     ``options.jobs`` policies train / evaluate at a time (one process each, sharing the cores);
     ``privileged`` runs the state-only ablation's recipes; ``trials`` (None: each recipe's, 20 per
-    BW cell and ``w_trials`` per W cell) sets every cell's evaluation trials; ``target_mark=False``
-    records and evaluates with the tasks' targets unmarked (``SessionConfig.target_mark``)."""
+    BW cell and ``w_trials`` per W cell) sets every cell's evaluation trials; ``target_mark=True``
+    records and evaluates with the tasks' targets marked (``SessionConfig.target_mark``)."""
 
     output_dir: Path
     seed: int = 0
@@ -55,7 +55,7 @@ class Table1Study:
     frames: tuple[str, ...] = FRAMES
     trials: int | None = None
     privileged: bool = False
-    target_mark: bool = True
+    target_mark: bool = False
     recipe_overrides: dict[str, Any] = field(default_factory=dict)
     samples: int | None = None
     reuse_data: bool = False
@@ -111,7 +111,7 @@ def record_argv(study: Table1Study, task: str, root: Path) -> list[str]:
     """The ``hclm-record`` command line of ``task``'s demonstrations."""
     return ["--task", task, "--root", str(root), "--repo-id", f"local/hclm_{task}", "--orientation", "nominal",
             "--seed", str(study.seed), *study.options.argv(), *study.recipe(task).record_argv(),
-            *([] if study.target_mark else ["--no-target-mark"]), "--json"]
+            *(["--target-mark"] if study.target_mark else []), "--json"]
 
 
 def _policy_cells(study: Table1Study, task: str, frame: str, train_seed: int, root: Path, at_once: int) -> list[dict]:
@@ -133,7 +133,7 @@ def _policy_cells(study: Table1Study, task: str, frame: str, train_seed: int, ro
         argv = [
             "--task", task, "--orientation", orientation, "--frame", frame, "--policy", str(ckpt),
             "--trials", str(study.eval_trials(task, frame)), "--seed", str(study.seed + TABLE1_EVAL_SEED_OFFSET),
-            *study.options.argv(at_once), "--json", *([] if study.target_mark else ["--no-target-mark"]),
+            *study.options.argv(at_once), "--json", *(["--target-mark"] if study.target_mark else []),
             *(["--samples", str(study.samples)] if study.samples is not None else []),
             *(["--max-steps", str(QUICK_EVAL_MAX_STEPS)] if study.quick else []),
         ]

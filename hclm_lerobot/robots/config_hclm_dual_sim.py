@@ -41,7 +41,7 @@ class HCLMDualSimConfig(RobotConfig):
     # Where each episode puts the floor and furniture: "fixed" | "layout" | "random" (tasks.base.Scenery).
     scenery: str = "fixed"
     # The target mark on the task's marked target (SessionConfig.target_mark); False: unmarked.
-    target_mark: bool = True
+    target_mark: bool = False
     # Start episode k (seed + k) when lerobot-record announces "Recording episode k" (its only
     # per-episode signal; see HCLMDualSim's docstring).
     reset_on_record_announcement: bool = True

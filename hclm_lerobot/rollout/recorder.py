@@ -121,7 +121,7 @@ class RecorderConfig:
     demo_noise_m: float = 0.0  # DART execution noise [m] (tasks.session); the actions stay the expert's
     qp_fallback: str | None = None  # WBCConfig.qp_fallback; None: the controller's default
     scenery: str = "fixed"  # where each episode puts the floor and furniture (tasks.base.Scenery)
-    target_mark: bool = True  # the target mark on the task's marked target (SessionConfig.target_mark)
+    target_mark: bool = False  # the target mark on the task's marked target (SessionConfig.target_mark)
     resume: bool = False  # continue the recording at ``root`` (repaired first) instead of creating one
 
     def __post_init__(self) -> None:

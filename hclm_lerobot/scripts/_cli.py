@@ -59,8 +59,8 @@ def add_scenery_option(parser: argparse.ArgumentParser) -> None:
                        help="fixed (the arena's, default), layout (moved with an arbitrary layout's transform, so it "
                             "looks nominal to the wrist cameras: an ablation) or random (a random yaw and shift per "
                             "episode, drawn from its seed: varied surroundings) (SessionConfig.scenery)")
-    group.add_argument("--no-target-mark", dest="target_mark", action="store_false",
-                       help="leave the task's target unmarked: no target mark on its table (an ablation; "
+    group.add_argument("--target-mark", action="store_true",
+                       help="show the task's marked target with a visual-only disc on its table (an ablation; "
                             "SessionConfig.target_mark)")
 
 

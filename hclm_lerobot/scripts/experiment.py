@@ -75,8 +75,8 @@ def _add_table1(s: argparse.ArgumentParser) -> None:
                    help="evaluation trials per cell (default: the recipe's, 20 per BW cell, 10 per image W cell)")
     s.add_argument("--privileged", action="store_true",
                    help="the state-only ablation: policies read the props' exact poses, no image (PRIVILEGED_RECIPES)")
-    s.add_argument("--no-target-mark", dest="target_mark", action="store_false",
-                   help="record and evaluate with the tasks' targets unmarked (an ablation; hclm-record --no-target-mark)")
+    s.add_argument("--target-mark", action="store_true",
+                   help="record and evaluate with the tasks' targets marked (an ablation; hclm-record --target-mark)")
     s.add_argument("--threads", type=positive_int, default=1, help="torch/OpenMP threads per process")
     s.add_argument("--reuse-data", action="store_true", help="keep an already recorded dataset under OUTPUT_DIR/data")
     s.add_argument("--reuse-policies", action="store_true",

@@ -3,8 +3,8 @@
 Nominal layout (before the global transform; A = robot1, B = robot2), metres:
 
 * A at (0, 0) facing +x; table A at (0.95, 0); the bottle stands on it 0.2 m before its centre.
-* B at (0.5, 2.5) facing −y; table B at (1.6, 1.9) with the target 0.2 m before its centre,
-  shown on the table by the arena's target mark (a yellow disc).
+* B at (0.5, 2.5) facing −y; table B at (1.6, 1.9) with the target 0.2 m before its centre
+  (unmarked; ``SessionConfig.target_mark`` shows it with the arena's yellow disc, an ablation).
 * Handover point M = (0.5, 1.0, 0.70): A brings the bottle there (tool +y, grasping the lower
   part), and keeps moving it along +x during the exchange; B grasps the upper part from the +y side
   (tool −y), A lets go and retreats, B turns and places the bottle upright at the target.
@@ -39,8 +39,8 @@ SUCCESS_TILT_RAD = math.radians(15.0)
 class DynamicHandover(Scenario):
     env_state_props = ("bottle",)
     # Where B must place the bottle: table B's ±3 cm jitter and robot 1's ±5 cm start move it by up
-    # to ~8 cm in the canonical frame, more than the 6 cm success radius; the target mark on table B
-    # shows it to the wrist cameras.
+    # to ~8 cm in the canonical frame, more than the 6 cm success radius; with SessionConfig.target_mark
+    # the arena's target mark on table B shows it to the wrist cameras.
     env_state_targets = ("place",)
     marked_target = "place"
     time_limit_s = 40.0

@@ -76,9 +76,9 @@ class Scenario(ABC):
         return np.concatenate(poses)
 
     # -- shared mechanics ----------------------------------------------------------------------
-    def apply_layout(self, scene: DualRobotScene, layout: Layout, target_mark: bool = True) -> None:
-        """Place robots, tables, props and the target mark (on :attr:`marked_target`, unless
-        ``target_mark`` is False: the ablation without it); the scenery is the session's
+    def apply_layout(self, scene: DualRobotScene, layout: Layout, target_mark: bool = False) -> None:
+        """Place robots, tables, props and, with ``target_mark`` (an ablation), the target mark on
+        :attr:`marked_target`; the scenery is the session's
         (``Session.reset``)."""
         scene.reset(layout.base_xy_yaw)
         for table, (x, y, yaw) in layout.tables.items():

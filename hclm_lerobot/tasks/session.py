@@ -91,9 +91,9 @@ class SessionConfig:
     native_ccd: bool = True
     # Where each episode puts the floor and furniture: "fixed" | "layout" | "random" (tasks.base.Scenery).
     scenery: str = "fixed"
-    # The arena's target mark on the task's marked target (Scenario.marked_target); False: the
-    # ablation with the target unmarked.
-    target_mark: bool = True
+    # The arena's target mark on the task's marked target (Scenario.marked_target): a visual-only
+    # disc, the ablation True; False (default): the target unmarked.
+    target_mark: bool = False
     # Bounds on every waypoint before the WBC (tasks.target_filter).
     target_filter: TargetFilterConfig = field(default_factory=TargetFilterConfig)
 
