@@ -54,6 +54,9 @@ class Table1Recipe:
     train_steps: int = 8000
     n_obs_steps: int = 2
     image_obs_steps: int | None = None  # the wrist images at the last this many steps (None: every step)
+    # The random training crop's side over the resized frame's (HCLMDiffusionConfig.crop_ratio; 1: no
+    # crop, the whole frame in training and evaluation). None: the policy's default.
+    crop_ratio: float | None = None
     down_dims: tuple[int, ...] = (128, 256)
     step_embed_dim: int = 64
     train_seeds: tuple[int, ...] = (0,)  # BW trainings (and W's unless w_train_seeds)
@@ -81,6 +84,8 @@ class Table1Recipe:
                 raise ConfigError(f"Table1Recipe.{name}={seeds!r}: give one or more distinct seeds.")
         if self.image_obs_steps is not None and not 1 <= self.image_obs_steps <= self.n_obs_steps:
             raise ConfigError(f"Table1Recipe.image_obs_steps={self.image_obs_steps!r} must lie in [1, n_obs_steps={self.n_obs_steps}].")
+        if self.crop_ratio is not None and not 0.0 < self.crop_ratio <= 1.0:
+            raise ConfigError(f"Table1Recipe.crop_ratio={self.crop_ratio!r} must lie in (0, 1] (1: no crop).")
         if self.w_trials is not None and self.w_trials < 1:
             raise ConfigError(f"Table1Recipe.w_trials={self.w_trials!r} must be >= 1 (or None: the study's trials).")
         if not self.demo_noise_m >= 0:
@@ -111,6 +116,7 @@ class Table1Recipe:
             f"--policy.use_images={flag[self.use_images]}", f"--policy.use_env_state={flag[self.use_env_state]}",
             f"--policy.n_obs_steps={self.n_obs_steps}",
             *([f"--policy.image_obs_steps={self.image_obs_steps}"] if self.image_obs_steps is not None else []),
+            *([f"--policy.crop_ratio={self.crop_ratio}"] if self.crop_ratio is not None else []),
             f"--policy.down_dims=[{','.join(map(str, self.down_dims))}]",
             f"--policy.diffusion_step_embed_dim={self.step_embed_dim}",
             f"--policy.scheduler_warmup_steps={self.warmup_steps}",

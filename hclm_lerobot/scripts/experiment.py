@@ -96,6 +96,9 @@ def _add_table1(s: argparse.ArgumentParser) -> None:
     recipe.add_argument("--n-obs-steps", type=positive_int, default=None, help="observation frames per inference")
     recipe.add_argument("--image-obs-steps", type=positive_int, default=None,
                         help="of those, the latest ones whose wrist images the policy encodes")
+    recipe.add_argument("--crop-ratio", type=float, default=None,
+                        help="the random training crop's side over the resized wrist frame's, in (0, 1] "
+                             "(1: no crop; default: the policy's, 0.875)")
     recipe.add_argument("--scenery", type=str.lower, choices=Scenery.values(), default=None,
                         help="the demonstrations' floor and furniture (hclm-record --scenery; default: the recipe's, "
                              "random for packing, fixed for the others; the evaluations keep the arena's)")
@@ -156,7 +159,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 _RECIPE_FLAGS = ("demos", "demo_noise_m", "train_steps", "train_seeds", "batch_size", "lr", "down_dims",
-                 "step_embed_dim", "n_obs_steps", "image_obs_steps", "scenery")
+                 "step_embed_dim", "n_obs_steps", "image_obs_steps", "crop_ratio", "scenery")
 
 
 def study(args: argparse.Namespace):
