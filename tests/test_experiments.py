@@ -321,7 +321,7 @@ def test_table1_runs_each_scenarios_image_recipe_by_default(monkeypatch, tmp_pat
             assert _flag(argv, "--policy.use_images") == "true" and _flag(argv, "--policy.use_env_state") == "false"
             assert _flag(argv, "--steps") == "8000" and _flag(argv, "--policy.n_obs_steps") == "2"
             assert not any(a.startswith("--policy.image_obs_steps") for a in argv)  # images at every step
-            assert not any(a.startswith("--policy.crop_ratio") for a in argv)  # the policy's own crop
+            assert not any(a.startswith("--policy.crop") for a in argv)  # the policy's own random crop
             assert _flag(argv, "--policy.down_dims") == "[128,256]" and _flag(argv, "--batch_size") == "64"
             assert "--in-memory" in argv
     records = [argv for cmd, argv in calls if cmd == "record"]
@@ -371,13 +371,14 @@ def test_table1_privileged_runs_each_scenarios_state_recipe(monkeypatch, tmp_pat
 
 def test_table1_options_override_the_recipe(monkeypatch, tmp_path):
     calls = _table1_commands(monkeypatch, tmp_path, "--tasks", "packing", "--frames", "W", "--down-dims", "64,128",
-                             "--step-embed-dim", "32", "--n-obs-steps", "4", "--image-obs-steps", "3", "--crop-ratio", "1.0", "--train-steps", "100", "--train-seeds", "3",
+                             "--step-embed-dim", "32", "--n-obs-steps", "4", "--image-obs-steps", "3", "--crop-ratio", "0.75", "--no-random-crop", "--train-steps", "100", "--train-seeds", "3",
                              "--demos", "4", "--trials", "2", "--qp-fallback", "relax", "--locomotion", "ideal",
                              "--scenery", "fixed", "--target-mark")
     (train,) = [argv for cmd, argv in calls if cmd == "train"]
     assert _flag(train, "--policy.down_dims") == "[64,128]" and _flag(train, "--policy.diffusion_step_embed_dim") == "32"
     assert _flag(train, "--policy.n_obs_steps") == "4" and _flag(train, "--steps") == "100" and _flag(train, "--seed") == "3"
-    assert _flag(train, "--policy.image_obs_steps") == "3" and _flag(train, "--policy.crop_ratio") == "1.0"
+    assert _flag(train, "--policy.image_obs_steps") == "3" and _flag(train, "--policy.crop_ratio") == "0.75"
+    assert _flag(train, "--policy.crop_is_random") == "false"
     assert _flag(train, "--policy.scheduler_warmup_steps") == "10"  # min(500, steps // 10)
     (record,) = [argv for cmd, argv in calls if cmd == "record"]
     assert _flag(record, "--until-kept") == "4" and _flag(record, "--episodes") == "5"

@@ -57,6 +57,9 @@ class Table1Recipe:
     # The random training crop's side over the resized frame's (HCLMDiffusionConfig.crop_ratio; 1: no
     # crop, the whole frame in training and evaluation). None: the policy's default.
     crop_ratio: float | None = None
+    # A random crop window per image in training (the diffusion-policy augmentation); False: the
+    # centre window, as in evaluation (HCLMDiffusionConfig.crop_is_random).
+    random_crop: bool = True
     down_dims: tuple[int, ...] = (128, 256)
     step_embed_dim: int = 64
     train_seeds: tuple[int, ...] = (0,)  # BW trainings (and W's unless w_train_seeds)
@@ -117,6 +120,7 @@ class Table1Recipe:
             f"--policy.n_obs_steps={self.n_obs_steps}",
             *([f"--policy.image_obs_steps={self.image_obs_steps}"] if self.image_obs_steps is not None else []),
             *([f"--policy.crop_ratio={self.crop_ratio}"] if self.crop_ratio is not None else []),
+            *([] if self.random_crop else ["--policy.crop_is_random=false"]),
             f"--policy.down_dims=[{','.join(map(str, self.down_dims))}]",
             f"--policy.diffusion_step_embed_dim={self.step_embed_dim}",
             f"--policy.scheduler_warmup_steps={self.warmup_steps}",

@@ -99,6 +99,8 @@ def _add_table1(s: argparse.ArgumentParser) -> None:
     recipe.add_argument("--crop-ratio", type=float, default=None,
                         help="the random training crop's side over the resized wrist frame's, in (0, 1] "
                              "(1: no crop; default: the policy's, 0.875)")
+    recipe.add_argument("--no-random-crop", dest="random_crop", action="store_const", const=False, default=None,
+                        help="train on the centre crop window, as evaluated (default: a random window per image)")
     recipe.add_argument("--scenery", type=str.lower, choices=Scenery.values(), default=None,
                         help="the demonstrations' floor and furniture (hclm-record --scenery; default: the recipe's, "
                              "random for packing, fixed for the others; the evaluations keep the arena's)")
@@ -159,7 +161,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 _RECIPE_FLAGS = ("demos", "demo_noise_m", "train_steps", "train_seeds", "batch_size", "lr", "down_dims",
-                 "step_embed_dim", "n_obs_steps", "image_obs_steps", "crop_ratio", "scenery")
+                 "step_embed_dim", "n_obs_steps", "image_obs_steps", "crop_ratio", "random_crop", "scenery")
 
 
 def study(args: argparse.Namespace):
