@@ -98,7 +98,7 @@ def _add_table1(s: argparse.ArgumentParser) -> None:
                         help="of those, the latest ones whose wrist images the policy encodes")
     recipe.add_argument("--crop-ratio", type=float, default=None,
                         help="the random training crop's side over the resized wrist frame's, in (0, 1] "
-                             "(1: no crop; default: the policy's, 0.875)")
+                             "(1: no crop; default: the policy's, HCLMDiffusionConfig.crop_ratio)")
     recipe.add_argument("--no-random-crop", dest="random_crop", action="store_const", const=False, default=None,
                         help="train on the centre crop window, as evaluated (default: a random window per image)")
     recipe.add_argument("--scenery", type=str.lower, choices=Scenery.values(), default=None,
